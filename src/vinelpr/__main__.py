@@ -1,0 +1,5 @@
+"""``python -m vinelpr`` runs the command-line interface."""
+
+from vinelpr.cli import main
+
+main()

@@ -1,0 +1,256 @@
+"""Command-line interface: a thin layer over the library, one function per subcommand.
+
+Library modules are imported inside the commands, so ``vinelpr --help`` stays fast
+and a missing optional dependency only affects the command that needs it.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from functools import wraps
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from vinelpr import __version__
+from vinelpr.errors import VinelprError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def _friendly_errors(func: F) -> F:
+    """Turn vinelpr's own errors into a one-line message and exit status 1."""
+
+    @wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except VinelprError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(1)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def _not_available(command: str, capability: str) -> Callable[..., None]:
+    """Body of a subcommand whose capability is not part of this version yet."""
+
+    def body(**_: Any) -> None:
+        click.echo(
+            f"error: `vinelpr {command}` is not available in vinelpr {__version__}: "
+            f"{capability} is not implemented yet.",
+            err=True,
+        )
+        sys.exit(2)
+
+    return body
+
+
+config_option = click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="YAML configuration file.",
+)
+set_option = click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="KEY.PATH=VALUE",
+    help="Override a configuration value (repeatable), e.g. --set fusion.split_range=12.",
+)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="vinelpr")
+def main() -> None:
+    """vinelpr: LiDAR place recognition for vineyards (MinkUNeXt-VINE++)."""
+
+
+@main.command()
+def info() -> None:
+    """Print versions, threads and compute devices."""
+    from vinelpr.system import system_info
+
+    for key, value in system_info().items():
+        click.echo(f"{key:<22} {value}")
+
+
+@main.group()
+def dataset() -> None:
+    """Inspect datasets (TEMPO-VINE, BLT or generic sequence layouts)."""
+
+
+@dataset.command("summary")
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option(
+    "--layout",
+    type=click.Choice(["auto", "tempo-vine", "blt", "generic"]),
+    default="auto",
+    show_default=True,
+)
+@click.option(
+    "--resample",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="Keep a scan every N metres of travel before summarising (0 keeps all).",
+)
+@_friendly_errors
+def dataset_summary(path: Path, layout: str, resample: float) -> None:
+    """Print runs, campaigns, stages, sensors, scans and track length of PATH."""
+    from vinelpr.datasets import format_summary, load_dataset, resample_by_distance, summarize
+
+    manifest = load_dataset(path, layout=layout)
+    if resample > 0:
+        manifest = resample_by_distance(manifest, distance=resample)
+    click.echo(format_summary(summarize(manifest)))
+
+
+@main.command()
+@click.option(
+    "--preset",
+    type=click.Choice(["tiny", "demo", "tempo-vine", "blt"]),
+    default="tiny",
+    show_default=True,
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option("--campaigns", default=None, help="Comma-separated campaign indices, e.g. 01,05,08.")
+@click.option("--sensors", default=None, help="Comma-separated sensors: livox,velodyne,ouster.")
+@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--preview", is_flag=True, help="Also write a PNG top view of the world.")
+@_friendly_errors
+def simulate(
+    preset: str,
+    seed: int,
+    out: Path,
+    campaigns: str | None,
+    sensors: str | None,
+    workers: int,
+    preview: bool,
+) -> None:
+    """Simulate a vineyard dataset in the TEMPO-VINE (or BLT) export layout."""
+    try:
+        from vinelpr.sim import simulate as run_simulation
+    except ImportError:
+        _not_available("simulate", "the vineyard simulator")()
+        return
+    result = run_simulation(
+        preset=preset,
+        seed=seed,
+        out=out,
+        campaigns=_split_list(campaigns),
+        sensors=_split_list(sensors),
+        workers=workers,
+        preview=preview,
+    )
+    click.echo(str(result))
+
+
+@main.command("import-bag")
+@click.argument("bags", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None)
+@click.option(
+    "--lidar",
+    "lidars",
+    multiple=True,
+    metavar="SENSOR=TOPIC",
+    help="Map a point-cloud topic to a sensor (repeatable), e.g. --lidar livox=/livox/lidar.",
+)
+@click.option("--gps", "gps_topic", default=None, help="NavSatFix topic, e.g. /gps/fix.")
+@click.option("--site", default="vineyard", show_default=True)
+@click.option("--run", "run_name", default="run1_01_v", show_default=True)
+@click.option("--max-scans", type=int, default=None, help="Stop after this many scans per topic.")
+@click.option("--list", "list_only", is_flag=True, help="List the bag's topics and exit.")
+@_friendly_errors
+def import_bag(
+    bags: tuple[Path, ...],
+    out: Path | None,
+    lidars: tuple[str, ...],
+    gps_topic: str | None,
+    site: str,
+    run_name: str,
+    max_scans: int | None,
+    list_only: bool,
+) -> None:
+    """Import ROS 1 / ROS 2 bags into the TEMPO-VINE export layout."""
+    from vinelpr.io.rosbag import import_bag as run_import
+    from vinelpr.io.rosbag import list_topics, parse_topic_mapping
+
+    if list_only:
+        for topic, msgtype, count in list_topics(list(bags)):
+            click.echo(f"{topic:<40} {msgtype:<45} {count:>8}")
+        return
+    if out is None:
+        raise click.UsageError("--out is required unless --list is given")
+    if not lidars:
+        raise click.UsageError("give at least one --lidar SENSOR=TOPIC (see --list)")
+    report = run_import(
+        list(bags),
+        out,
+        lidar_topics=parse_topic_mapping(list(lidars)),
+        gps_topic=gps_topic,
+        site=site,
+        run_name=run_name,
+        max_scans=max_scans,
+    )
+    click.echo(str(report))
+
+
+@main.command()
+@config_option
+@set_option
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Use this dataset instead of generating one.",
+)
+@_friendly_errors
+def demo(config_path: Path | None, overrides: tuple[str, ...], data: Path | None) -> None:
+    """Run the main job on the embedded default (a simulated vineyard)."""
+    from vinelpr.config import load_config
+    from vinelpr.experiments.demo import run_demo
+
+    config = load_config(config_path, ("run.name=demo", *overrides))
+    run_demo(config, data_root=data, echo=click.echo)
+
+
+def _split_list(text: str | None) -> list[str] | None:
+    """``"a, b"`` -> ``["a", "b"]``; None stays None."""
+    if text is None:
+        return None
+    return [item.strip() for item in text.split(",") if item.strip()]
+
+
+def _register_unavailable(name: str, capability: str, help_text: str) -> None:
+    """Add a subcommand that says which capability is missing and exits 2."""
+    command = click.Command(
+        name,
+        callback=_not_available(name, capability),
+        help=f"{help_text} (not available yet: {capability})",
+        params=[click.Argument(["args"], nargs=-1, required=False)],
+        context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
+    )
+    main.add_command(command)
+
+
+for _name, _capability, _help in (
+    ("fuse", "heterogeneous early fusion", "Fuse Livox and Velodyne scans into one cloud."),
+    ("cache", "the preprocessed-cloud cache", "Inspect or clear the preprocessing cache."),
+    ("train", "backbone training", "Train a place-recognition backbone."),
+    ("evaluate", "retrieval evaluation", "Evaluate a trained model (Recall@1, Recall@1%)."),
+    ("rerank", "the learned re-ranking head", "Train or apply the re-ranking head."),
+    ("reproduce", "the paper's experiments", "Reproduce a table or figure of the paper."),
+    ("map", "map bundles", "Build or inspect a localisation map bundle."),
+    ("localize", "on-line localisation", "Localise scans against a map bundle."),
+):
+    _register_unavailable(_name, _capability, _help)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,36 @@
+"""Error types raised by vinelpr.
+
+Every error that bad input can cause is a subclass of :class:`VinelprError`, so a
+caller (or the command line) can catch them all and print a one-line message.
+They also subclass :class:`ValueError`, as they all describe a bad value.
+"""
+
+from __future__ import annotations
+
+
+class VinelprError(ValueError):
+    """Base class of every error vinelpr raises for bad input or bad files."""
+
+
+class CloudFormatError(VinelprError):
+    """A point-cloud file is missing, unreadable, truncated or malformed."""
+
+
+class DatasetError(VinelprError):
+    """A dataset folder does not follow a known layout or is inconsistent."""
+
+
+class ConfigError(VinelprError):
+    """A configuration file or override is invalid (unknown key, wrong type)."""
+
+
+class GpsError(VinelprError):
+    """GPS data is missing, malformed or cannot be converted."""
+
+
+class BagImportError(VinelprError):
+    """A ROS bag cannot be read or holds no usable messages."""
+
+
+class CalibrationError(VinelprError):
+    """An extrinsic calibration is missing or not a rigid transform."""

@@ -1,0 +1,51 @@
+"""Command-line interface: info, stubs that say what is missing, errors, demo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from vinelpr.cli import main
+
+
+@pytest.fixture()
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+def test_info_prints_versions_and_devices(runner: CliRunner) -> None:
+    result = runner.invoke(main, ["info"])
+    assert result.exit_code == 0, result.output
+    for key in ("vinelpr", "torch", "numpy", "torch threads", "cuda"):
+        assert key in result.output
+
+
+@pytest.mark.parametrize(
+    ("command", "capability"),
+    [
+        ("train", "backbone training"),
+        ("evaluate", "retrieval evaluation"),
+        ("localize", "on-line localisation"),
+    ],
+)
+def test_unavailable_commands_say_what_is_missing(
+    runner: CliRunner, command: str, capability: str
+) -> None:
+    result = runner.invoke(main, [command, "--config", "x.yaml"])
+    assert result.exit_code == 2
+    assert capability in result.output
+    assert "not available" in result.output
+
+
+def test_demo_rejects_unknown_config_key(runner: CliRunner, tmp_path: Path) -> None:
+    result = runner.invoke(main, ["demo", "--set", f"run.runs_dir={tmp_path}", "--set", "fusion.x=1"])
+    assert result.exit_code == 1
+    assert "fusion.x: unknown key" in result.output
+
+
+def test_dataset_summary_of_missing_folder_is_an_error(runner: CliRunner, tmp_path: Path) -> None:
+    result = runner.invoke(main, ["dataset", "summary", str(tmp_path / "nowhere")])
+    assert result.exit_code == 1
+    assert "error:" in result.output
