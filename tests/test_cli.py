@@ -40,7 +40,9 @@ def test_unavailable_commands_say_what_is_missing(
 
 
 def test_demo_rejects_unknown_config_key(runner: CliRunner, tmp_path: Path) -> None:
-    result = runner.invoke(main, ["demo", "--set", f"run.runs_dir={tmp_path}", "--set", "fusion.x=1"])
+    result = runner.invoke(
+        main, ["demo", "--set", f"run.runs_dir={tmp_path}", "--set", "fusion.x=1"]
+    )
     assert result.exit_code == 1
     assert "fusion.x: unknown key" in result.output
 

@@ -1,0 +1,190 @@
+"""Heterogeneous early fusion of LiDAR scans by range bands (METHOD.md section 1).
+
+Each sensor owns a band ``[r_min, r_max)`` of range in the common frame: close to
+the robot the dense short-range sensor (Livox Mid-360) is kept, far away the
+long-range one (Velodyne VLP-16). The two-sensor fusion of the paper is the
+special case ``{livox: [0, 10), velodyne: [10, inf)}``.
+
+Steps, per sensor: clean, voxel-downsample to the common resolution, move into the
+common frame with the extrinsic, keep the points of its band. Then concatenate and
+downsample the union on the same grid so the density is even over the whole cloud.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vinelpr.errors import VinelprError
+from vinelpr.geometry import check_rigid_transform, transform_points
+from vinelpr.preprocess.clean import CleanReport, EmptyCloudError, clean_cloud, horizontal_range
+from vinelpr.preprocess.voxel import group_by_voxel, voxel_downsample
+
+__all__ = [
+    "FusedCloud",
+    "FusionError",
+    "RangeBand",
+    "early_fusion",
+    "fuse_livox_velodyne",
+    "point_range",
+]
+
+LIVOX, VELODYNE = 0, 1
+
+
+class FusionError(VinelprError):
+    """The inputs of a fusion are inconsistent (counts, bands, modes)."""
+
+
+@dataclass(frozen=True)
+class RangeBand:
+    """A half-open band ``[r_min, r_max)`` of range in the common frame."""
+
+    r_min: float = 0.0
+    r_max: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not (self.r_min >= 0.0 and self.r_max > self.r_min):
+            raise FusionError(f"invalid range band [{self.r_min}, {self.r_max})")
+
+    def contains(self, ranges: np.ndarray) -> np.ndarray:
+        """Boolean mask of the ranges inside the band."""
+        return (ranges >= self.r_min) & (ranges < self.r_max)
+
+
+@dataclass
+class FusedCloud:
+    """A fused cloud: points (K, 3) float32 in the common frame and their source sensor.
+
+    ``source[i]`` is the index of the sensor (in the order given to
+    :func:`early_fusion`; 0 = Livox, 1 = Velodyne for :func:`fuse_livox_velodyne`)
+    that contributed most of the points of voxel ``i``.
+    """
+
+    points: np.ndarray
+    source: np.ndarray
+    clean_reports: list[CleanReport] = field(default_factory=list)
+    points_in_band: list[int] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    def counts_per_source(self, num_sources: int | None = None) -> np.ndarray:
+        """Number of fused points from each source."""
+        size = num_sources if num_sources is not None else len(self.points_in_band)
+        return np.bincount(self.source, minlength=max(size, 1))
+
+
+def point_range(xyz: np.ndarray, range_mode: str = "xy") -> np.ndarray:
+    """Range of each point: horizontal (``"xy"``) or 3-D (``"xyz"``)."""
+    if range_mode == "xy":
+        return horizontal_range(xyz)
+    if range_mode == "xyz":
+        return np.linalg.norm(xyz[:, :3], axis=1)
+    raise FusionError(f"range_mode must be 'xy' or 'xyz', got {range_mode!r}")
+
+
+def _as_band(band: RangeBand | Sequence[float]) -> RangeBand:
+    if isinstance(band, RangeBand):
+        return band
+    r_min, r_max = band
+    return RangeBand(float(r_min), float(r_max))
+
+
+def early_fusion(
+    clouds: Sequence[np.ndarray],
+    extrinsics: Sequence[np.ndarray | None],
+    bands: Sequence[RangeBand | Sequence[float]],
+    voxel_size: float = 0.1,
+    *,
+    min_range: float = 0.5,
+    max_range: float = 60.0,
+    range_mode: str = "xy",
+    names: Sequence[str] | None = None,
+) -> FusedCloud:
+    """Fuse N clouds, each restricted to its own range band in the common frame.
+
+    ``clouds[i]`` is (N_i, >=3) in sensor i's frame; ``extrinsics[i]`` the rigid 4x4
+    transform from that frame into the common one (None = identity);
+    ``bands[i]`` the ``(r_min, r_max)`` it owns. A cloud that is empty after
+    cleaning is an :class:`EmptyCloudError` naming the sensor.
+    """
+    count = len(clouds)
+    if count == 0:
+        raise FusionError("early_fusion needs at least one cloud")
+    if len(extrinsics) != count or len(bands) != count:
+        raise FusionError(
+            f"got {count} clouds, {len(extrinsics)} extrinsics and {len(bands)} bands"
+        )
+    if not voxel_size > 0:
+        raise FusionError(f"voxel_size must be positive, got {voxel_size}")
+    labels = list(names) if names is not None else [f"sensor {i}" for i in range(count)]
+    parts: list[np.ndarray] = []
+    sources: list[np.ndarray] = []
+    reports: list[CleanReport] = []
+    in_band: list[int] = []
+    for index, (cloud, extrinsic, band) in enumerate(zip(clouds, extrinsics, bands, strict=True)):
+        label = labels[index]
+        matrix = (
+            None if extrinsic is None else check_rigid_transform(extrinsic, f"{label} extrinsic")
+        )
+        cleaned, report = clean_cloud(cloud, min_range, max_range, name=label)
+        reports.append(report)
+        xyz = voxel_downsample(cleaned[:, :3], voxel_size)
+        if matrix is not None:
+            xyz = transform_points(xyz, matrix)
+        keep = _as_band(band).contains(point_range(xyz, range_mode))
+        in_band.append(int(keep.sum()))
+        parts.append(xyz[keep])
+        sources.append(np.full(int(keep.sum()), index, dtype=np.int64))
+    union = np.concatenate(parts, axis=0)
+    if union.shape[0] == 0:
+        raise EmptyCloudError(
+            "fusion: no point of any sensor lies inside its range band "
+            f"(points per band: {dict(zip(labels, in_band, strict=True))})"
+        )
+    union_source = np.concatenate(sources)
+    groups = group_by_voxel(union, voxel_size)
+    points = voxel_downsample(union, voxel_size, groups)
+    source = _majority_source(union_source[groups.order], groups.starts, count)
+    return FusedCloud(points=points, source=source, clean_reports=reports, points_in_band=in_band)
+
+
+def _majority_source(sorted_source: np.ndarray, starts: np.ndarray, count: int) -> np.ndarray:
+    """Per voxel, the source with most points (ties go to the lower index)."""
+    num_voxels = starts.shape[0]
+    sizes = np.diff(np.append(starts, sorted_source.shape[0]))
+    voxel_of = np.repeat(np.arange(num_voxels), sizes)
+    votes = np.bincount(voxel_of * count + sorted_source, minlength=num_voxels * count)
+    return votes.reshape(num_voxels, count).argmax(axis=1).astype(np.uint8)
+
+
+def fuse_livox_velodyne(
+    livox: np.ndarray,
+    velodyne: np.ndarray,
+    T_common_velodyne: np.ndarray,
+    split_range: float = 10.0,
+    voxel_size: float = 0.1,
+    range_mode: str = "xy",
+    *,
+    min_range: float = 0.5,
+    max_range: float = 60.0,
+) -> FusedCloud:
+    """The paper's fusion: Livox points below ``split_range``, Velodyne points beyond.
+
+    The common frame is the Livox frame; ``T_common_velodyne`` moves Velodyne
+    points into it. ``source`` is 0 for Livox and 1 for Velodyne.
+    """
+    return early_fusion(
+        [livox, velodyne],
+        [None, T_common_velodyne],
+        [RangeBand(0.0, split_range), RangeBand(split_range, math.inf)],
+        voxel_size,
+        min_range=min_range,
+        max_range=max_range,
+        range_mode=range_mode,
+        names=["livox", "velodyne"],
+    )

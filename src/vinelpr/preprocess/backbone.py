@@ -1,0 +1,138 @@
+"""Backbone input preprocessing (METHOD.md section 2), configurable per model.
+
+Three kinds of model input come out of one raw cloud:
+
+- ``sparse`` (MinkUNeXt-VINE, MinkUNeXt, MinkLoc3Dv2): keep horizontal range below
+  ``max_range``, subtract the mean, divide by ``scale``, quantise with voxel size
+  ``quantization`` in normalised units -> unique integer voxel coordinates plus a
+  feature per voxel (1, or the mean intensity / 255 when ``use_intensity``);
+- ``points`` (PointNetVLAD): the normalised cloud sampled to exactly
+  ``num_points`` points;
+- ``scancontext``: the metric cloud downsampled on a ``downsample`` metre grid.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from vinelpr.config import PreprocessConfig, StrictModel
+from vinelpr.preprocess.clean import EmptyCloudError, clean_cloud
+from vinelpr.preprocess.voxel import group_by_voxel, voxel_downsample
+
+__all__ = [
+    "ModelInput",
+    "ModelInputConfig",
+    "normalize_cloud",
+    "preprocess_cloud",
+    "quantize_normalized",
+    "sample_fixed_size",
+]
+
+
+class ModelInputConfig(StrictModel):
+    """Which input a model takes, with the method's defaults."""
+
+    kind: Literal["sparse", "points", "scancontext"] = "sparse"
+    cloud: PreprocessConfig = Field(default_factory=PreprocessConfig)
+    min_range: float = Field(0.0, ge=0.0, description="drop points nearer than this (3-D)")
+    num_points: int = Field(4096, ge=1, description="points per cloud for kind=points")
+    downsample: float = Field(0.5, gt=0.0, description="metric voxel for kind=scancontext")
+
+
+@dataclass(frozen=True)
+class ModelInput:
+    """Arrays ready for a model.
+
+    ``coords`` int32 (M, 3) unique voxel coordinates and ``feats`` float32 (M, C) for
+    sparse models; ``points`` float32 (M, 3) for point-based and handcrafted ones.
+    """
+
+    kind: str
+    coords: np.ndarray | None = None
+    feats: np.ndarray | None = None
+    points: np.ndarray | None = None
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The non-empty arrays by name (what the cache stores)."""
+        named = {"coords": self.coords, "feats": self.feats, "points": self.points}
+        return {name: value for name, value in named.items() if value is not None}
+
+    @classmethod
+    def from_arrays(cls, kind: str, arrays: dict[str, np.ndarray]) -> ModelInput:
+        """Inverse of :meth:`arrays`."""
+        return cls(kind, arrays.get("coords"), arrays.get("feats"), arrays.get("points"))
+
+
+def normalize_cloud(points: np.ndarray, max_range: float = 60.0, scale: float = 60.0) -> np.ndarray:
+    """Keep horizontal range < ``max_range``, subtract the mean xyz, divide by ``scale``.
+
+    Extra columns (intensity) are passed through unchanged. Raises
+    :class:`EmptyCloudError` when no point is left.
+    """
+    array = np.asarray(points, dtype=np.float32)
+    keep = np.hypot(array[:, 0], array[:, 1]) < max_range
+    if not keep.any():
+        raise EmptyCloudError(f"no point within {max_range} m horizontal range")
+    kept = array[keep].copy()
+    xyz = kept[:, :3].astype(np.float64)
+    kept[:, :3] = (xyz - xyz.mean(axis=0)) / scale
+    return kept
+
+
+def quantize_normalized(
+    normalized: np.ndarray, quantization: float, use_intensity: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unique voxel coordinates floor(p / q) (int32, sorted by voxel) and per-voxel features.
+
+    The feature is 1 per voxel, or the voxel's mean intensity divided by 255.
+    """
+    groups = group_by_voxel(normalized[:, :3], quantization)
+    coords = groups.voxels.astype(np.int32)
+    if use_intensity:
+        intensity = (
+            normalized[:, 3:4] if normalized.shape[1] > 3 else np.zeros((len(normalized), 1))
+        )
+        mean = voxel_downsample(np.hstack([normalized[:, :3], intensity]), quantization, groups)
+        feats = (mean[:, 3:4] / 255.0).astype(np.float32)
+    else:
+        feats = np.ones((coords.shape[0], 1), dtype=np.float32)
+    return coords, feats
+
+
+def sample_fixed_size(points: np.ndarray, num_points: int, seed: int = 0) -> np.ndarray:
+    """Exactly ``num_points`` rows: a random subset, or all rows plus random repeats."""
+    count = points.shape[0]
+    rng = np.random.default_rng(seed)
+    if count >= num_points:
+        index = np.sort(rng.choice(count, size=num_points, replace=False))
+    else:
+        index = np.concatenate([np.arange(count), rng.choice(count, size=num_points - count)])
+    return points[index]
+
+
+def _content_seed(points: np.ndarray) -> int:
+    """A seed derived from the cloud itself, so sampling is reproducible per scan."""
+    return zlib.crc32(np.ascontiguousarray(points[:, :3]).tobytes())
+
+
+def preprocess_cloud(points: np.ndarray, config: ModelInputConfig | None = None) -> ModelInput:
+    """Turn a raw (N, >=3) metric cloud into the input of a model of ``config.kind``."""
+    config = config or ModelInputConfig()
+    cleaned, _ = clean_cloud(
+        points, min_range=config.min_range, max_range=config.cloud.max_range, name="cloud"
+    )
+    if config.kind == "scancontext":
+        return ModelInput("scancontext", points=voxel_downsample(cleaned[:, :3], config.downsample))
+    normalized = normalize_cloud(cleaned, config.cloud.max_range, config.cloud.scale)
+    if config.kind == "points":
+        sampled = sample_fixed_size(normalized[:, :3], config.num_points, _content_seed(cleaned))
+        return ModelInput("points", points=sampled.astype(np.float32))
+    coords, feats = quantize_normalized(
+        normalized, config.cloud.quantization, config.cloud.use_intensity
+    )
+    return ModelInput("sparse", coords=coords, feats=feats)
