@@ -51,3 +51,17 @@ def test_dataset_summary_of_missing_folder_is_an_error(runner: CliRunner, tmp_pa
     result = runner.invoke(main, ["dataset", "summary", str(tmp_path / "nowhere")])
     assert result.exit_code == 1
     assert "error:" in result.output
+
+
+def test_cache_info_and_clear(runner: CliRunner, tmp_path: Path) -> None:
+    import numpy as np
+
+    from vinelpr.preprocess.cache import CloudCache
+
+    source = tmp_path / "scan.bin"
+    source.write_bytes(b"0" * 16)
+    CloudCache(tmp_path / "cache", {"a": 1}).store(source, {"x": np.zeros(2)})
+    info = runner.invoke(main, ["cache", "info", "--dir", str(tmp_path / "cache")])
+    assert info.exit_code == 0 and "1 entries" in info.output
+    cleared = runner.invoke(main, ["cache", "clear", "--dir", str(tmp_path / "cache"), "--yes"])
+    assert cleared.exit_code == 0 and "removed 1 entries" in cleared.output

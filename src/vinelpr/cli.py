@@ -178,12 +178,11 @@ def import_bag(
     list_only: bool,
 ) -> None:
     """Import ROS 1 / ROS 2 bags into the TEMPO-VINE export layout."""
-    from vinelpr.io.rosbag import import_bag as run_import
-    from vinelpr.io.rosbag import list_topics, parse_topic_mapping
+    from vinelpr.io.bags import format_topics, list_topics, parse_topic_mapping
+    from vinelpr.io.bags import import_bag as run_import
 
     if list_only:
-        for topic, msgtype, count in list_topics(list(bags)):
-            click.echo(f"{topic:<40} {msgtype:<45} {count:>8}")
+        click.echo(format_topics(list_topics(list(bags))))
         return
     if out is None:
         raise click.UsageError("--out is required unless --list is given")
@@ -220,6 +219,42 @@ def demo(config_path: Path | None, overrides: tuple[str, ...], data: Path | None
     run_demo(config, data_root=data, echo=click.echo)
 
 
+cache_dir_option = click.option(
+    "--dir",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Cache folder (default: $VINELPR_CACHE_DIR, else ~/.cache/vinelpr).",
+)
+
+
+@main.group()
+def cache() -> None:
+    """Inspect or clear the cache of preprocessed clouds."""
+
+
+@cache.command("info")
+@cache_dir_option
+def cache_info(cache_dir: Path | None) -> None:
+    """Show entries and size per preprocessing configuration."""
+    from vinelpr.preprocess.cache import CloudCache, default_cache_dir
+
+    click.echo(CloudCache.info(cache_dir or default_cache_dir()).format())
+
+
+@cache.command("clear")
+@cache_dir_option
+@click.option("--yes", is_flag=True, help="Do not ask for confirmation.")
+def cache_clear(cache_dir: Path | None, yes: bool) -> None:
+    """Delete every cached entry (the cache is always safe to delete)."""
+    from vinelpr.preprocess.cache import CloudCache, default_cache_dir
+
+    root = cache_dir or default_cache_dir()
+    if not yes:
+        click.confirm(f"delete the vinelpr cache entries under {root}?", abort=True)
+    click.echo(f"removed {CloudCache.clear(root)} entries from {root}")
+
+
 def _split_list(text: str | None) -> list[str] | None:
     """``"a, b"`` -> ``["a", "b"]``; None stays None."""
     if text is None:
@@ -241,7 +276,6 @@ def _register_unavailable(name: str, capability: str, help_text: str) -> None:
 
 for _name, _capability, _help in (
     ("fuse", "heterogeneous early fusion", "Fuse Livox and Velodyne scans into one cloud."),
-    ("cache", "the preprocessed-cloud cache", "Inspect or clear the preprocessing cache."),
     ("train", "backbone training", "Train a place-recognition backbone."),
     ("evaluate", "retrieval evaluation", "Evaluate a trained model (Recall@1, Recall@1%)."),
     ("rerank", "the learned re-ranking head", "Train or apply the re-ranking head."),

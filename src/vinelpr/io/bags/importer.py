@@ -1,0 +1,457 @@
+"""``import_bag``: ROS bag topics -> the TEMPO-VINE export layout.
+
+Each LiDAR message becomes ``pointcloud/<sensor folder>/<stamp_ns>.csv``
+(x,y,z,intensity) and the NavSatFix topic becomes ``gps.csv``, both written by
+:mod:`vinelpr.datasets.tempo_vine`. Scans are stamped with their header stamp
+(the acquisition time) unless ``stamp_source="bag"``; a zero header stamp
+falls back to the Livox ``timebase`` and then to the bag (receive) time.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from vinelpr.errors import BagImportError, CloudFormatError, DatasetError
+
+from .livox import LIVOX_MSGTYPES, decode_livox_raw
+from .navsat import GpsTrack
+from .pointcloud2 import pointcloud2_points
+from .reader import BagPaths, is_ros2, open_bags, resolve_bag_paths
+from .topics import GPS_MSGTYPES, LIDAR_MSGTYPES, resolve_topic
+
+StampSource = Literal["header", "bag"]
+
+#: Header stamps further than this from the bag time earn a warning in the report.
+STAMP_OFFSET_WARNING_NS = 60 * 1_000_000_000
+
+
+@dataclass
+class SensorReport:
+    """What was imported from one LiDAR topic."""
+
+    sensor: str
+    topic: str
+    msgtype: str
+    folder: Path
+    scans: int = 0  # scan files written
+    points: int = 0  # points written, over all scans
+    nan_points_dropped: int = 0  # non-finite points removed
+    empty_scans_skipped: int = 0  # messages without a single finite point
+    duplicate_stamps_skipped: int = 0  # messages whose stamp was already written
+    bag_time_stamps: int = 0  # scans stamped with the bag time (no header stamp)
+    first_stamp_ns: int | None = None
+    last_stamp_ns: int | None = None
+    max_stamp_offset_ns: int = 0  # largest |header stamp - bag time|
+
+
+@dataclass
+class ImportReport:
+    """Summary of one :func:`import_bag` call."""
+
+    bags: list[Path]
+    run_dir: Path
+    sensors: dict[str, SensorReport]
+    gps_topic: str | None = None
+    gps_path: Path | None = None
+    gps_fixes: int = 0  # rows written to gps.csv
+    gps_dropped: int = 0  # fixes with non-finite or out-of-range values
+    campaigns_path: Path | None = None
+    messages: int = 0  # bag messages read
+    elapsed_s: float = 0.0
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def scans(self) -> int:
+        """Scan files written over all sensors."""
+        return sum(sensor.scans for sensor in self.sensors.values())
+
+    @property
+    def scans_per_second(self) -> float:
+        """Import speed in scans written per second of wall time."""
+        return self.scans / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    def summary(self) -> str:
+        """Human-readable multi-line summary (what the command line prints)."""
+        lines = [f"imported {len(self.bags)} bag(s) into {self.run_dir}"]
+        for report in self.sensors.values():
+            line = (
+                f"  {report.sensor} ({report.topic}, {report.msgtype}): {report.scans} scans, "
+                f"{report.points} points -> {report.folder}"
+            )
+            skipped = [
+                (report.nan_points_dropped, "non-finite points dropped"),
+                (report.empty_scans_skipped, "empty scans skipped"),
+                (report.duplicate_stamps_skipped, "duplicate stamps skipped"),
+                (report.bag_time_stamps, "scans stamped with bag time"),
+            ]
+            extras = [f"{count} {what}" for count, what in skipped if count]
+            lines.append(line + (f" ({'; '.join(extras)})" if extras else ""))
+        if self.gps_topic is not None:
+            lines.append(
+                f"  gps ({self.gps_topic}): {self.gps_fixes} fixes -> {self.gps_path}"
+                + (f" ({self.gps_dropped} invalid fixes dropped)" if self.gps_dropped else "")
+            )
+        if self.campaigns_path is not None:
+            lines.append(f"  campaign table: {self.campaigns_path}")
+        lines.append(
+            f"  {self.messages} messages in {self.elapsed_s:.1f} s "
+            f"({self.scans_per_second:.1f} scans/s)"
+        )
+        lines += [f"  warning: {warning}" for warning in self.warnings]
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.summary()
+
+
+def import_bag(
+    bag_paths: BagPaths,
+    out_root: str | os.PathLike[str],
+    lidar_topics: Mapping[str, str],
+    gps_topic: str | None = None,
+    *,
+    site: str = "vineyard",
+    run_name: str = "run1_01_v",
+    campaign: tuple[str, str] | None = None,
+    max_scans: int | None = None,
+    stamp_source: StampSource = "header",
+    progress: bool = True,
+) -> ImportReport:
+    """Import LiDAR and GPS topics of ROS bags into ``<out_root>/vmd/<site>/<run_name>/``.
+
+    Args:
+        bag_paths: ROS 1 ``.bag`` file(s) or one or more ROS 2 bag folders.
+        out_root: dataset root; the run folder is created below ``vmd/``.
+        lidar_topics: sensor name -> topic (``{"velodyne": "/velodyne_points"}``);
+            sensors ``velodyne``/``livox``/``ouster`` go to ``lidar3d_0/1/2``,
+            other names to a folder of that name. Topics must carry
+            ``sensor_msgs/PointCloud2`` or a Livox ``CustomMsg``.
+        gps_topic: a ``sensor_msgs/NavSatFix`` topic written to ``gps.csv``, or None.
+        site: ``vineyard`` or ``pergola``.
+        run_name: run folder, ``run{1,2,3}_{NN}_{v|p}``.
+        campaign: optional ``(date, stage)`` of campaign NN, merged into
+            ``<out_root>/campaigns.yaml``.
+        max_scans: stop each LiDAR topic after this many scans (GPS is read in full).
+        stamp_source: ``"header"`` (acquisition time) or ``"bag"`` (receive time).
+        progress: show a progress bar over the messages.
+
+    Raises:
+        BagImportError: missing or unreadable bag, unknown topic (the message
+            lists the bag's topics), topic of an unsupported type, topic
+            without messages, or a message that cannot be decoded.
+        DatasetError: invalid site, run name, sensor name or campaign.
+    """
+    from vinelpr.datasets.tempo_vine import gps_path, scan_path
+
+    started = time.perf_counter()
+    if not lidar_topics and gps_topic is None:
+        raise BagImportError("nothing to import: give at least one LiDAR topic or a GPS topic")
+    if max_scans is not None and max_scans < 1:
+        raise BagImportError(f"max_scans must be at least 1, got {max_scans}")
+    if stamp_source not in ("header", "bag"):
+        raise BagImportError(f"stamp_source must be 'header' or 'bag', got {stamp_source!r}")
+    if campaign is not None:
+        _check_campaign(campaign)
+    gps_file = gps_path(out_root, site, run_name)  # validates site and run name
+    folders = {sensor: scan_path(out_root, site, run_name, sensor) for sensor in lidar_topics}
+    paths = resolve_bag_paths(bag_paths)
+
+    with open_bags(paths) as reader:
+        topics = reader.topics
+        topic_sensor = _select_lidar_topics(topics, lidar_topics)
+        gps_resolved = None if gps_topic is None else resolve_topic(gps_topic, topics, GPS_MSGTYPES)
+        selected = [*topic_sensor, *([gps_resolved] if gps_resolved else [])]
+        if empty := [topic for topic in selected if topics[topic].msgcount == 0]:
+            raise BagImportError(
+                f"no messages on topic(s) {', '.join(empty)} in "
+                + ", ".join(str(path) for path in paths)
+            )
+        sensor_reports = {
+            sensor: SensorReport(sensor, topic, str(topics[topic].msgtype), folders[sensor])
+            for topic, sensor in topic_sensor.items()
+        }
+        report = ImportReport(
+            bags=paths,
+            run_dir=gps_file.parent,
+            sensors=sensor_reports,
+            gps_topic=gps_resolved,
+            gps_path=gps_file if gps_resolved else None,
+        )
+        importer = _Importer(
+            reader, out_root, site, run_name, topic_sensor, report, stamp_source, is_ros2(paths)
+        )
+        lidar_conns = [c for c in reader.connections if c.topic in topic_sensor]
+        gps_conns = [c for c in reader.connections if c.topic == gps_resolved]
+        total = sum(
+            topics[topic].msgcount if max_scans is None else min(topics[topic].msgcount, max_scans)
+            for topic in topic_sensor
+        ) + (topics[gps_resolved].msgcount if gps_resolved else 0)
+
+        def lidar_done() -> bool:
+            return max_scans is not None and all(
+                sensor.scans >= max_scans for sensor in sensor_reports.values()
+            )
+
+        stream = _message_stream(reader, lidar_conns, gps_conns, lidar_done)
+        with _progress_bar(total, progress) as bar:
+            for connection, bag_time, rawdata in stream:
+                report.messages += 1
+                bar.update(1)
+                if connection.topic == gps_resolved:
+                    importer.add_gps(connection, bag_time, rawdata)
+                else:
+                    sensor = sensor_reports[topic_sensor[connection.topic]]
+                    if max_scans is None or sensor.scans < max_scans:
+                        importer.add_scan(sensor, connection, bag_time, rawdata)
+
+    if gps_resolved is not None:
+        importer.write_gps(gps_file)
+    if campaign is not None:
+        report.campaigns_path = _merge_campaign(out_root, run_name, campaign)
+    report.warnings += _stamp_warnings(report)
+    report.elapsed_s = time.perf_counter() - started
+    return report
+
+
+def _select_lidar_topics(
+    topics: Mapping[str, Any], lidar_topics: Mapping[str, str]
+) -> dict[str, str]:
+    """Resolve the requested LiDAR topics; return ``{bag topic: sensor}``."""
+    topic_sensor: dict[str, str] = {}
+    for sensor, requested in lidar_topics.items():
+        topic = resolve_topic(requested, topics, LIDAR_MSGTYPES)
+        if topic in topic_sensor:
+            raise BagImportError(
+                f"topic {topic!r} is mapped to two sensors ({topic_sensor[topic]}, {sensor})"
+            )
+        topic_sensor[topic] = sensor
+    return topic_sensor
+
+
+def _check_campaign(campaign: tuple[str, str]) -> None:
+    """Check a ``(date, stage)`` pair before any file is written."""
+    from vinelpr.datasets.campaigns import STAGES
+
+    try:
+        date, stage = campaign
+        datetime.date.fromisoformat(str(date))
+    except (TypeError, ValueError) as err:
+        raise DatasetError(
+            f"campaign must be (YYYY-MM-DD date, stage), got {campaign!r}: {err}"
+        ) from None
+    if stage not in STAGES:
+        raise DatasetError(f"campaign stage {stage!r} is not one of {STAGES}")
+
+
+class _Importer:
+    """Decodes messages and writes scans; gathers the GPS track."""
+
+    def __init__(
+        self,
+        reader: Any,
+        out_root: str | os.PathLike[str],
+        site: str,
+        run_name: str,
+        topic_sensor: Mapping[str, str],
+        report: ImportReport,
+        stamp_source: StampSource,
+        cdr: bool,
+    ) -> None:
+        self.reader = reader
+        self.out_root = out_root
+        self.site = site
+        self.run_name = run_name
+        self.report = report
+        self.stamp_source = stamp_source
+        self.cdr = cdr
+        self.gps = GpsTrack()
+        self.written: dict[str, set[int]] = {sensor: set() for sensor in topic_sensor.values()}
+
+    def _deserialize(self, connection: Any, bag_time: int, rawdata: bytes) -> Any:
+        try:
+            return self.reader.deserialize(rawdata, connection.msgtype)
+        except Exception as err:  # rosbags raises several types for undecodable bytes
+            raise BagImportError(
+                f"cannot deserialise {connection.msgtype} on {connection.topic} at bag time "
+                f"{bag_time} ns: {err}"
+            ) from err
+
+    def add_scan(
+        self, sensor: SensorReport, connection: Any, bag_time: int, rawdata: bytes
+    ) -> None:
+        """Decode one LiDAR message and write it as a scan file."""
+        from vinelpr.datasets.tempo_vine import write_scan
+
+        try:
+            if connection.msgtype in LIVOX_MSGTYPES:
+                scan = decode_livox_raw(rawdata, cdr=self.cdr)
+                points, dropped = scan.points, scan.dropped
+                header_stamp = scan.stamp_ns or scan.timebase_ns
+            else:
+                msg = self._deserialize(connection, bag_time, rawdata)
+                points, dropped = pointcloud2_points(msg)
+                header_stamp = _stamp_ns(msg.header.stamp)
+        except CloudFormatError as err:
+            raise BagImportError(
+                f"{connection.topic} message at bag time {bag_time} ns: {err}"
+            ) from err
+
+        sensor.nan_points_dropped += dropped
+        if header_stamp:
+            offset = abs(header_stamp - bag_time)
+            sensor.max_stamp_offset_ns = max(sensor.max_stamp_offset_ns, offset)
+        if self.stamp_source == "header" and header_stamp:
+            stamp = header_stamp
+        else:
+            stamp = bag_time
+            if self.stamp_source == "header":
+                sensor.bag_time_stamps += 1
+        if points.shape[0] == 0:
+            sensor.empty_scans_skipped += 1
+            return
+        written = self.written[sensor.sensor]
+        if stamp in written:
+            sensor.duplicate_stamps_skipped += 1
+            return
+        write_scan(self.out_root, self.site, self.run_name, sensor.sensor, stamp, points)
+        written.add(stamp)
+        sensor.scans += 1
+        sensor.points += int(points.shape[0])
+        if sensor.first_stamp_ns is None or stamp < sensor.first_stamp_ns:
+            sensor.first_stamp_ns = stamp
+        if sensor.last_stamp_ns is None or stamp > sensor.last_stamp_ns:
+            sensor.last_stamp_ns = stamp
+
+    def add_gps(self, connection: Any, bag_time: int, rawdata: bytes) -> None:
+        """Decode one NavSatFix and add it to the track."""
+        msg = self._deserialize(connection, bag_time, rawdata)
+        header_stamp = _stamp_ns(msg.header.stamp)
+        stamp = header_stamp if self.stamp_source == "header" and header_stamp else bag_time
+        self.gps.add(msg, stamp)
+
+    def write_gps(self, path: Path) -> None:
+        """Write the gathered track as gps.csv (when it holds at least one fix)."""
+        from vinelpr.datasets.tempo_vine import write_gps_csv
+
+        self.report.gps_dropped = self.gps.dropped
+        if len(self.gps) == 0:
+            self.report.gps_path = None
+            self.report.warnings.append(
+                f"no valid fix on {self.report.gps_topic} ({self.gps.dropped} dropped); "
+                "gps.csv not written"
+            )
+            return
+        columns = self.gps.columns()
+        write_gps_csv(
+            path,
+            columns["timestamp"],
+            columns["latitude"],
+            columns["longitude"],
+            columns["altitude"],
+            status=columns["status"],
+        )
+        self.report.gps_fixes = len(self.gps)
+
+
+def _stamp_ns(stamp: Any) -> int:
+    """Nanoseconds of a ROS time (``sec``/``nanosec`` as rosbags spells both ROS versions)."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def _message_stream(
+    reader: Any,
+    lidar_conns: Sequence[Any],
+    gps_conns: Sequence[Any],
+    lidar_done: Callable[[], bool],
+) -> Iterator[tuple[Any, int, bytes]]:
+    """Yield ``(connection, bag time, raw bytes)`` of the selected topics in time order.
+
+    Once ``lidar_done()`` turns true (every LiDAR topic reached ``max_scans``),
+    the rest of the bag is read for the GPS topic only.
+    """
+    from rosbags.rosbag1 import ReaderError as Reader1Error
+    from rosbags.rosbag2 import ReaderError as Reader2Error
+
+    gps_ids = {id(conn) for conn in gps_conns}
+    last_time: int | None = None
+    gps_at_last = 0
+    try:
+        selected = [*lidar_conns, *gps_conns]
+        for connection, bag_time, rawdata in reader.messages(connections=selected):
+            yield connection, bag_time, rawdata
+            if bag_time != last_time:
+                last_time, gps_at_last = bag_time, 0
+            gps_at_last += id(connection) in gps_ids
+            if lidar_conns and lidar_done():
+                break
+        else:
+            return
+        if not gps_conns:
+            return
+        skip = gps_at_last  # GPS messages at last_time already yielded
+        rest = reader.messages(connections=gps_conns, start=last_time)
+        for connection, bag_time, rawdata in rest:
+            if bag_time == last_time and skip:
+                skip -= 1
+                continue
+            yield connection, bag_time, rawdata
+    except (Reader1Error, Reader2Error) as err:
+        raise BagImportError(f"cannot read bag: {err}") from err
+
+
+class _NoBar:
+    """Stand-in for tqdm when the progress bar is off."""
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def __enter__(self) -> _NoBar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _progress_bar(total: int, enabled: bool) -> Any:
+    """A tqdm bar over ``total`` messages, or a no-op bar."""
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="msg", desc="import-bag", dynamic_ncols=True)
+
+
+def _merge_campaign(
+    out_root: str | os.PathLike[str], run_name: str, campaign: tuple[str, str]
+) -> Path:
+    """Add (or replace) the run's campaign in ``<out_root>/campaigns.yaml``."""
+    from vinelpr.datasets.campaigns import CAMPAIGNS_FILE, read_campaigns_yaml, write_campaigns_yaml
+    from vinelpr.datasets.tempo_vine import parse_run_name
+
+    parsed = parse_run_name(run_name)
+    assert parsed is not None  # checked by gps_path before reading the bag
+    path = Path(out_root) / CAMPAIGNS_FILE
+    table = (
+        {key: (entry.date, entry.stage) for key, entry in read_campaigns_yaml(path).items()}
+        if path.is_file()
+        else {}
+    )
+    table[parsed[1]] = (str(campaign[0]), str(campaign[1]))
+    return write_campaigns_yaml(out_root, table)
+
+
+def _stamp_warnings(report: ImportReport) -> list[str]:
+    """Warn about header stamps far from the bag time (unsynchronised sensor clocks)."""
+    return [
+        f"{sensor.topic}: header stamps differ from the bag time by up to "
+        f"{sensor.max_stamp_offset_ns / 1e9:.0f} s; if the sensor clock was not synchronised, "
+        "import with stamp_source='bag' so scans match the GPS"
+        for sensor in report.sensors.values()
+        if sensor.max_stamp_offset_ns > STAMP_OFFSET_WARNING_NS
+    ]
