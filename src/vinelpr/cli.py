@@ -104,10 +104,10 @@ def dataset_summary(path: Path, layout: str, resample: float) -> None:
     """Print runs, campaigns, stages, sensors, scans and track length of PATH."""
     from vinelpr.datasets import format_summary, load_dataset, resample_by_distance, summarize
 
-    manifest = load_dataset(path, layout=layout)
+    manifest, report = load_dataset(path, layout=layout, return_report=True, warn=False)
     if resample > 0:
         manifest = resample_by_distance(manifest, distance=resample)
-    click.echo(format_summary(summarize(manifest)))
+    click.echo(format_summary(summarize(manifest, report)))
 
 
 @main.command()

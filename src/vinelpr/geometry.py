@@ -23,7 +23,7 @@ def check_rigid_transform(matrix: object, name: str = "transform", tol: float = 
     if array.shape != (4, 4):
         raise CalibrationError(f"{name}: expected a 4x4 matrix, got shape {array.shape}")
     if not np.isfinite(array).all():
-        raise CalibrationError(f"{name}: contains NaN or inf")
+        raise CalibrationError(f"{name}: matrix has non-finite entries (NaN or inf)")
     if not np.allclose(array[3], [0.0, 0.0, 0.0, 1.0], atol=tol, rtol=0.0):
         raise CalibrationError(f"{name}: last row must be 0 0 0 1, got {array[3].tolist()}")
     rotation = array[:3, :3]

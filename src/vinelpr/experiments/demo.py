@@ -51,9 +51,11 @@ def run_demo(
         else:
             origin = _generate_dataset(data_root, config.run.seed, echo)
             marker.write_text(origin + "\n")
-    manifest = load_dataset(data_root, layout=config.data.layout)
+    manifest, report = load_dataset(
+        data_root, layout=config.data.layout, return_report=True, warn=False
+    )
     echo("")
-    echo(format_summary(summarize(manifest)))
+    echo(format_summary(summarize(manifest, report)))
     echo("")
     echo(f"resolved configuration: {run_dir / 'config.yaml'}")
     return run_dir

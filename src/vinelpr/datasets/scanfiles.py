@@ -1,0 +1,61 @@
+"""Listing scan files in a folder (shared by the layout readers)."""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+
+from vinelpr.datasets.report import NON_INTEGER_SCAN, UNSUPPORTED_FILE, LoadReport
+from vinelpr.io.clouds import READ_EXTENSIONS
+
+#: File extensions vinelpr.io.read_cloud reads.
+SCAN_EXTENSIONS: tuple[str, ...] = READ_EXTENSIONS
+_INTEGER = re.compile(r"^\d+$")
+
+
+def _visible_files(folder: Path) -> list[os.DirEntry[str]]:
+    with os.scandir(folder) as entries:
+        return [e for e in entries if not e.name.startswith(".") and e.is_file()]
+
+
+def list_timestamped_scans(
+    folder: Path, report: LoadReport, root: Path | None = None
+) -> tuple[np.ndarray, list[str]]:
+    """Scans named ``<integer ns>.<ext>`` in ``folder``, sorted by timestamp.
+
+    Hidden files (e.g. partial atomic writes) are ignored; other files are skipped
+    and counted in ``report`` (non-integer names, unsupported extensions).
+    """
+    stamps: list[int] = []
+    paths: list[str] = []
+    for entry in _visible_files(folder):
+        stem, ext = os.path.splitext(entry.name)
+        shown = os.path.relpath(entry.path, root) if root is not None else entry.path
+        if ext.lower() not in SCAN_EXTENSIONS:
+            report.skip(UNSUPPORTED_FILE, shown)
+        elif not _INTEGER.match(stem):
+            report.skip(NON_INTEGER_SCAN, shown)
+        else:
+            stamps.append(int(stem))
+            paths.append(os.path.abspath(entry.path))
+    timestamps = np.asarray(stamps, dtype=np.int64)
+    order = np.argsort(timestamps, kind="stable")
+    return timestamps[order], [paths[i] for i in order]
+
+
+def list_cloud_files(folder: Path) -> list[Path]:
+    """Readable cloud files in ``folder`` in sequence order.
+
+    Names whose stems are all integers sort numerically, otherwise by name.
+    """
+    files = [
+        Path(e.path)
+        for e in _visible_files(folder)
+        if os.path.splitext(e.name)[1].lower() in SCAN_EXTENSIONS
+    ]
+    if files and all(_INTEGER.match(p.stem) for p in files):
+        return sorted(files, key=lambda p: (int(p.stem), p.name))
+    return sorted(files, key=lambda p: p.name)
