@@ -219,6 +219,48 @@ def demo(config_path: Path | None, overrides: tuple[str, ...], data: Path | None
     run_demo(config, data_root=data, echo=click.echo)
 
 
+@main.command()
+@click.argument("dataset_root", metavar="DATASET", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Write the fused dataset here (default: add a 'fused' sensor inside DATASET).",
+)
+@config_option
+@set_option
+@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--force", is_flag=True, help="Re-fuse scans whose fused file is up to date.")
+@click.option("--pictures", is_flag=True, help="Save a picture of one fused scan per stage.")
+@_friendly_errors
+def fuse(
+    dataset_root: Path,
+    out: Path | None,
+    config_path: Path | None,
+    overrides: tuple[str, ...],
+    workers: int,
+    force: bool,
+    pictures: bool,
+) -> None:
+    """Fuse Livox and Velodyne scans into a 'fused' pseudo-sensor.
+
+    Livox points below the split range (10 m), Velodyne points beyond, in the Livox frame.
+    """
+    from vinelpr.config import load_config
+    from vinelpr.fusion.dataset import fuse_dataset
+
+    config = load_config(config_path, overrides)
+    fuse_dataset(
+        dataset_root,
+        out,
+        config.fusion,
+        workers=workers,
+        force=force,
+        pictures=pictures,
+        echo=click.echo,
+    )
+
+
 cache_dir_option = click.option(
     "--dir",
     "cache_dir",
@@ -275,7 +317,6 @@ def _register_unavailable(name: str, capability: str, help_text: str) -> None:
 
 
 for _name, _capability, _help in (
-    ("fuse", "heterogeneous early fusion", "Fuse Livox and Velodyne scans into one cloud."),
     ("train", "backbone training", "Train a place-recognition backbone."),
     ("evaluate", "retrieval evaluation", "Evaluate a trained model (Recall@1, Recall@1%)."),
     ("rerank", "the learned re-ranking head", "Train or apply the re-ranking head."),
