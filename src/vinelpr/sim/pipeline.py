@@ -1,0 +1,342 @@
+"""``simulate``: plan the runs, render every kept frame (optionally in worker processes), write.
+
+Frames are rendered in chunks. A chunk names its campaign, run, sensor and frame
+indices; the process that renders it rebuilds the layout, the campaign's world
+and the run's trajectory from the seeds, and draws the frame's noise from the
+stream ``noise/<campaign>/<block>/<run>/<sensor>/<frame>``. The files therefore do
+not depend on how many workers there are or in which order chunks finish.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import time
+from collections.abc import Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+from vinelpr.errors import ConfigError
+from vinelpr.sim import output
+from vinelpr.sim.config import SimConfig
+from vinelpr.sim.gps import SiteFrame
+from vinelpr.sim.layout import Layout, build_layout
+from vinelpr.sim.plan import RunPlan, plan_runs, run_trajectory, sensor_mount
+from vinelpr.sim.presets import get_preset, with_selection
+from vinelpr.sim.scan import ScanPoints, SceneCaster, render_scan
+from vinelpr.sim.seeding import rng_for
+from vinelpr.sim.sensors import sensor_model
+from vinelpr.sim.trajectory import Trajectory
+from vinelpr.sim.world import build_world
+
+__all__ = ["FrameJob", "FrameRenderer", "SimResult", "simulate"]
+
+_CHUNK = 12
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    """A chunk of frames of one sensor in one run."""
+
+    campaign: str
+    block: str
+    kind: str
+    site: str
+    folder: str
+    sensor: str
+    frame_index: tuple[int, ...]
+    start_s: tuple[float, ...]
+    timestamp_ns: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """What :func:`simulate` wrote, and how long it took."""
+
+    root: Path
+    preset: str
+    layout: str
+    seed: int
+    n_scans: int
+    n_points: int
+    scans: dict[str, int]  # "<campaign>/<site>/<run folder>/<sensor>" -> scans
+    runs: tuple[Path, ...]
+    files: dict[str, Path]
+    elapsed_s: float
+    render_s: float
+    workers: int
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def scans_per_second(self) -> float:
+        return self.n_scans / self.render_s if self.render_s > 0 else float("inf")
+
+    def __str__(self) -> str:
+        sensors: dict[str, int] = {}
+        for key, n in self.scans.items():
+            name = key.rsplit("/", 1)[-1]
+            sensors[name] = sensors.get(name, 0) + n
+        per_sensor = ", ".join(f"{k} {v}" for k, v in sorted(sensors.items()))
+        lines = [
+            f"simulated {self.preset!r} ({self.layout} layout, seed {self.seed}) into {self.root}",
+            f"  {len(self.runs)} runs, {self.n_scans} scans ({per_sensor}), "
+            f"{self.n_points / max(self.n_scans, 1):.0f} points per scan",
+            f"  {self.elapsed_s:.1f} s in all, {self.scans_per_second:.1f} scans/s "
+            f"with {self.workers} worker(s)",
+        ]
+        lines += [f"  {name}: {path}" for name, path in self.files.items()]
+        return "\n".join(lines)
+
+
+class FrameRenderer:
+    """Renders frames of one configuration; caches the layout, one world and trajectories."""
+
+    def __init__(self, cfg: SimConfig, root: Path | None = None, backend: str = "embree") -> None:
+        self.cfg = cfg
+        self.root = root
+        self.backend = backend
+        self.layout: Layout = build_layout(cfg)
+        self._scene_id: str | None = None
+        self._scene: SceneCaster | None = None
+        self._trajectories: dict[tuple[str, str, str], Trajectory] = {}
+        self._sensors = {s.name: s for s in cfg.sensors}
+        self._campaigns = {c.id: c for c in cfg.campaigns}
+
+    def scene(self, campaign: str) -> SceneCaster:
+        """The ray casters of a campaign's world (the last one is kept)."""
+        if self._scene_id != campaign or self._scene is None:
+            self._scene = None  # free the previous world before building the next
+            world = build_world(self.cfg, self.layout, self._campaigns[campaign])
+            self._scene = SceneCaster(world, self.backend)
+            self._scene_id = campaign
+        return self._scene
+
+    def trajectory(self, campaign: str, block: str, kind: str) -> Trajectory:
+        key = (campaign, block, kind)
+        if key not in self._trajectories:
+            self._trajectories[key] = run_trajectory(self.cfg, self.layout, campaign, block, kind)
+        return self._trajectories[key]
+
+    def render_frame(
+        self, campaign: str, block: str, kind: str, sensor: str, frame_index: int, start_s: float
+    ) -> ScanPoints:
+        """One frame of ``sensor`` in a run, starting ``start_s`` after the run start."""
+        mount = self._sensors[sensor]
+        model = sensor_model(mount.model)
+        rng = rng_for(self.cfg.seed, "noise", campaign, block, kind, sensor, int(frame_index))
+        return render_scan(
+            self.scene(campaign),
+            model,
+            model.pattern(int(frame_index)),
+            sensor_mount(mount),
+            self.trajectory(campaign, block, kind),
+            float(start_s),
+            rng,
+        )
+
+    def render(self, job: FrameJob) -> tuple[int, int]:
+        """Render and write a chunk; returns (scans, points) written."""
+        if self.root is None:
+            raise ConfigError("this renderer has no output folder")
+        points = 0
+        for index, start, stamp in zip(job.frame_index, job.start_s, job.timestamp_ns, strict=True):
+            scan = self.render_frame(job.campaign, job.block, job.kind, job.sensor, index, start)
+            output.write_scan_file(
+                self.cfg, self.root, job.site, job.folder, job.sensor, stamp, scan.points
+            )
+            points += len(scan)
+        return len(job.frame_index), points
+
+
+_WORKER: FrameRenderer | None = None
+
+
+def _init_worker(config_json: str, root: str) -> None:
+    global _WORKER
+    _WORKER = FrameRenderer(SimConfig.model_validate_json(config_json), Path(root))
+
+
+def _run_job(job: FrameJob) -> tuple[int, int]:
+    if _WORKER is None:  # pragma: no cover - set by the pool initializer
+        raise RuntimeError("worker not initialised")
+    return _WORKER.render(job)
+
+
+def frame_jobs(plans: Iterable[RunPlan], chunk: int = _CHUNK) -> list[FrameJob]:
+    """Chunks of frames, campaign by campaign (so each worker builds each world once)."""
+    jobs = []
+    for plan in plans:
+        for frames in plan.frames:
+            for lo in range(0, frames.frame_index.size, chunk):
+                sl = slice(lo, lo + chunk)
+                jobs.append(
+                    FrameJob(
+                        campaign=plan.campaign.id,
+                        block=plan.block,
+                        kind=plan.kind,
+                        site=plan.site,
+                        folder=plan.folder,
+                        sensor=frames.sensor,
+                        frame_index=tuple(int(i) for i in frames.frame_index[sl]),
+                        start_s=tuple(float(s) for s in frames.start_s[sl]),
+                        timestamp_ns=tuple(int(s) for s in frames.timestamp_ns[sl]),
+                    )
+                )
+    return jobs
+
+
+def _execute(
+    cfg: SimConfig, root: Path, jobs: list[FrameJob], workers: int, progress: bool
+) -> tuple[int, int]:
+    """Render and write every job, in this process or in ``workers`` processes."""
+    from tqdm import tqdm
+
+    total = sum(len(j.frame_index) for j in jobs)
+    scans = points = 0
+    with contextlib.ExitStack() as stack:
+        bar = stack.enter_context(
+            tqdm(total=total, unit="scan", disable=not progress, desc="simulate")
+        )
+        results: Iterator[tuple[int, int]]
+        if workers == 1:
+            renderer = FrameRenderer(cfg, root)
+            results = (renderer.render(job) for job in jobs)
+        else:
+            pool = stack.enter_context(
+                ProcessPoolExecutor(
+                    max_workers=workers,
+                    mp_context=get_context("spawn"),
+                    initializer=_init_worker,
+                    initargs=(cfg.model_dump_json(), os.fspath(root)),
+                )
+            )
+            results = pool.map(_run_job, jobs)
+        for n, p in results:
+            scans, points = scans + n, points + p
+            bar.update(n)
+    return scans, points
+
+
+def _prepare_output(cfg: SimConfig, root: Path) -> None:
+    """Create ``root``; replace an earlier simulation there, refuse any other content."""
+    if root.exists() and not root.is_dir():
+        raise ConfigError(f"output {root} exists and is not a folder")
+    root.mkdir(parents=True, exist_ok=True)
+    entries = list(root.iterdir())
+    if not entries:
+        return
+    world = root / output.WORLD_FILE
+    ours = False
+    if world.is_file():
+        try:
+            ours = (
+                json.loads(world.read_text(encoding="utf-8")).get("format") == output.WORLD_FORMAT
+            )
+        except (OSError, ValueError):
+            ours = False
+    if not ours:
+        raise ConfigError(f"output folder {root} is not empty and holds no earlier simulation")
+    for name in ("vmd", "blt"):
+        if (root / name).is_dir():
+            shutil.rmtree(root / name)
+    for name in (output.WORLD_FILE, "campaigns.yaml", "calibration.yaml", "preview.png"):
+        (root / name).unlink(missing_ok=True)
+
+
+def simulate(
+    config: SimConfig | None = None,
+    *,
+    preset: str = "tiny",
+    seed: int | None = None,
+    out: str | os.PathLike[str] | None = None,
+    campaigns: Iterable[str] | None = None,
+    sensors: Iterable[str] | None = None,
+    workers: int = 1,
+    preview: bool = False,
+    progress: bool = True,
+) -> SimResult:
+    """Simulate a dataset into ``out`` and return what was written.
+
+    ``config`` (or else the named ``preset``) fixes the world; ``seed`` overrides its
+    root seed; ``campaigns`` / ``sensors`` restrict it (e.g. ``["05"]``, ``["livox"]``).
+    The TEMPO-VINE (or, for layout ``blt``, the BLT) export layout is written with
+    ``campaigns.yaml``, ``calibration.yaml`` and ``world.json``; ``preview`` adds
+    ``preview.png``. ``workers`` > 1 renders in that many processes (same files);
+    they are started with ``spawn``, so a script that calls this with workers > 1
+    needs the usual ``if __name__ == "__main__":`` guard.
+    """
+    t_start = time.perf_counter()
+    if out is None:
+        raise ConfigError("simulate needs an output folder (out=...)")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    cfg = config if config is not None else get_preset(preset)
+    cfg = with_selection(
+        cfg,
+        seed=seed,
+        campaigns=None if campaigns is None else list(campaigns),
+        sensors=None if sensors is None else list(sensors),
+    )
+    root = Path(out)
+    _prepare_output(cfg, root)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    layout = build_layout(cfg)
+    plans = plan_runs(cfg, layout)
+    folders = [(p.site, p.folder) for p in plans]
+    if len(set(folders)) != len(folders):
+        raise ConfigError("two runs of the configuration would share one output folder")
+    frame = SiteFrame.from_latlon(cfg.origin_lat, cfg.origin_lon, cfg.heading_deg)
+    timings["plan_s"] = time.perf_counter() - t0
+
+    counts = {
+        f"{p.campaign.id}/{p.site}/{p.folder}/{f.sensor}": int(f.frame_index.size)
+        for p in plans
+        for f in p.frames
+    }
+    # written first, so that an interrupted simulation can be rerun into ``out``
+    files: dict[str, Path] = {
+        "world": output.write_world_json(cfg, root, layout, plans, frame, counts)
+    }
+    t0 = time.perf_counter()
+    for plan in plans:
+        output.write_run_gps(cfg, root, plan, frame)
+    files["campaigns"] = output.write_campaign_table(cfg, root, plans)
+    files["calibration"] = output.write_extrinsics(cfg, root)
+    timings["gps_s"] = time.perf_counter() - t0
+
+    jobs = frame_jobs(plans)
+    workers = max(1, min(workers, len(jobs)))
+    t0 = time.perf_counter()
+    n_scans, n_points = _execute(cfg, root, jobs, workers, progress)
+    render_s = time.perf_counter() - t0
+    timings["render_s"] = render_s
+
+    if preview:
+        from vinelpr.sim.preview import write_preview
+
+        t0 = time.perf_counter()
+        files["preview"] = write_preview(cfg, root, layout, plans)
+        timings["preview_s"] = time.perf_counter() - t0
+    base = output.layout_root(cfg, root)
+    runs = tuple(dict.fromkeys(base / p.site / p.folder for p in plans))
+    return SimResult(
+        root=root,
+        preset=cfg.name,
+        layout=cfg.layout,
+        seed=cfg.seed,
+        n_scans=n_scans,
+        n_points=n_points,
+        scans=counts,
+        runs=runs,
+        files=files,
+        elapsed_s=time.perf_counter() - t_start,
+        render_s=render_s,
+        workers=workers,
+        timings=timings,
+    )

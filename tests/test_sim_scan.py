@@ -1,0 +1,165 @@
+"""Rendering a frame in hand-made scenes: range limits, noise, motion distortion, porosity."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vinelpr.sim.config import CampaignConfig
+from vinelpr.sim.foliage import LeafSet
+from vinelpr.sim.meshing import Mesh, boxes, cylinders, height_field
+from vinelpr.sim.phenology import phenology_for_date
+from vinelpr.sim.scan import SceneCaster, label_of, render_scan
+from vinelpr.sim.sensors import sensor_model
+from vinelpr.sim.trajectory import Trajectory
+from vinelpr.sim.world import WIRE_TUBE_RADIUS_M, Surface, World
+
+
+def _world(solid: list[Surface], porous: list[Surface] | None = None) -> World:
+    empty = LeafSet(Mesh.empty(), np.zeros(0), np.zeros(0, dtype=bool))
+    return World(
+        campaign=CampaignConfig(id="01", date="2025-06-01"),
+        phenology=phenology_for_date("2025-06-01"),
+        solid=tuple(solid),
+        porous=tuple(porous or ()),
+        canopy_leaves=empty,
+    )
+
+
+def _trajectory(speed: float = 0.0, z: float = 0.0) -> Trajectory:
+    t = np.array([0.0, 10.0])
+    xyz = np.stack([speed * t, np.zeros(2), np.full(2, z)], 1)
+    return Trajectory(
+        time=t,
+        xyz=xyz,
+        rpy=np.zeros((2, 3)),
+        distance=speed * t,
+        segment=np.full(2, -1),
+        legs=(),
+        closed=False,
+    )
+
+
+def _wall(x: float, reflectivity: float) -> Surface:
+    """A 200 m x 200 m wall facing the sensor at distance ``x`` along +x."""
+    return Surface.make(
+        "building",
+        boxes(np.array([[x + 0.5, 0.0, -100.0]]), np.array([[1.0, 200.0, 200.0]])),
+        reflectivity,
+    )
+
+
+def _frontal(scan, half_angle_deg: float = 8.0) -> np.ndarray:  # type: ignore[no-untyped-def]
+    xyz = scan.points[:, :3].astype(np.float64)
+    az = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0]))
+    el = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+    return (np.abs(az) < half_angle_deg) & (np.abs(el) < half_angle_deg)
+
+
+def _frontal_rays(pattern, half_angle_deg: float = 8.0) -> int:  # type: ignore[no-untyped-def]
+    d = pattern.directions()
+    az = np.degrees(np.arctan2(d[:, 1], d[:, 0]))
+    el = np.degrees(np.arcsin(d[:, 2]))
+    return int(((np.abs(az) < half_angle_deg) & (np.abs(el) < half_angle_deg)).sum())
+
+
+@pytest.mark.parametrize(
+    ("distance", "reflectivity", "seen"),
+    [(30.0, 0.1, True), (55.0, 0.1, False), (55.0, 0.8, True), (80.0, 0.8, False)],
+)
+def test_detection_range_depends_on_reflectivity(
+    distance: float, reflectivity: float, seen: bool
+) -> None:
+    sensor = sensor_model("mid360")  # 40 m at 10 %, 70 m at 80 %
+    scene = SceneCaster(_world([_wall(distance, reflectivity)]))
+    pattern = sensor.pattern(0)
+    scan = render_scan(
+        scene, sensor, pattern, np.eye(4), _trajectory(), 0.0, np.random.default_rng(0)
+    )
+    fraction = _frontal(scan).sum() / _frontal_rays(pattern)
+    if seen:
+        assert fraction > 0.9
+    else:
+        assert fraction < 0.05
+
+
+def test_range_noise_matches_the_sensor_sigma() -> None:
+    sensor = sensor_model("mid360")
+    scene = SceneCaster(_world([_wall(10.0, 0.5)]))
+    scan = render_scan(
+        scene, sensor, sensor.pattern(3), np.eye(4), _trajectory(), 0.0, np.random.default_rng(1)
+    )
+    front = _frontal(scan, 20.0)
+    xyz = scan.points[front, :3].astype(np.float64)
+    rng_meas = np.linalg.norm(xyz, axis=1)
+    rng_true = rng_meas * 10.0 / xyz[:, 0]  # the ray's distance to the plane x = 10
+    error = rng_meas - rng_true
+    assert abs(error.mean()) < 0.003
+    assert error.std() == pytest.approx(sensor.range_sigma_m, rel=0.15)
+    assert np.all((scan.points[:, 3] >= 0) & (scan.points[:, 3] <= 255))
+
+
+def test_motion_distortion_follows_per_point_time() -> None:
+    speed = 2.0
+    sensor = sensor_model("vlp16")
+    scene = SceneCaster(_world([_wall(15.0, 0.6)]))
+    scan = render_scan(
+        scene,
+        sensor,
+        sensor.pattern(0),
+        np.eye(4),
+        _trajectory(speed),
+        0.0,
+        np.random.default_rng(2),
+    )
+    assert np.all((scan.time >= 0) & (scan.time < 0.1))
+    xyz = scan.points[:, :3].astype(np.float64)
+    t = scan.time.astype(np.float64)
+    # with one pose for the whole frame the wall looks closer for late firings ...
+    slope = np.polyfit(t, xyz[:, 0] - 15.0, 1)[0]
+    assert slope == pytest.approx(-speed, rel=0.1)
+    # ... and moving each point by the pose at its own time puts it back on the wall
+    site_x = xyz[:, 0] + speed * t
+    assert np.abs(site_x - 15.0).max() < 6 * sensor.range_sigma_m + 0.01
+    assert abs(np.polyfit(t, site_x - 15.0, 1)[0]) < 0.1
+
+
+def test_porous_surface_returns_with_its_probability() -> None:
+    xs = np.linspace(-60, 60, 13)
+    ground = Surface.make("ground", height_field(xs, xs, np.full((13, 13), -1.0)))
+    grass = Surface.make(
+        "grass", height_field(xs, xs, np.full((13, 13), -0.8)), hit_probability=0.3
+    )
+    sensor = sensor_model("vlp16")
+    scene = SceneCaster(_world([ground], [grass]))
+    scan = render_scan(
+        scene, sensor, sensor.pattern(0), np.eye(4), _trajectory(), 0.0, np.random.default_rng(4)
+    )
+    near = np.linalg.norm(scan.points[:, :3], axis=1) < 20.0  # well inside the detection range
+    on_grass = scan.label[near] == label_of("grass")
+    assert on_grass.mean() == pytest.approx(0.3, abs=0.03)
+    assert set(np.unique(scan.label[near]).tolist()) == {label_of("grass"), label_of("ground")}
+
+
+@pytest.mark.parametrize("radius_m", [3.0, 15.0])
+def test_thin_wires_return_less_often_with_range(radius_m: float) -> None:
+    # vertical wires every degree around the sensor, a far wall behind them
+    sensor = sensor_model("vlp16")
+    angle = np.radians(np.arange(360) + 0.5)
+    foot = np.stack([radius_m * np.cos(angle), radius_m * np.sin(angle), np.full(360, -10.0)], 1)
+    top = foot + np.array([0.0, 0.0, 20.0])
+    tubes = cylinders(foot, top, WIRE_TUBE_RADIUS_M, sides=8, caps=False)
+    wire_radius = 0.00125
+    wires = Surface.make("wire", tubes, thin_radius=wire_radius)
+    backdrop = cylinders(
+        np.array([[0.0, 0.0, -30.0]]), np.array([[0.0, 0.0, 30.0]]), 40.0, sides=64
+    )
+    scene = SceneCaster(_world([Surface.make("building", backdrop, 0.8)], [wires]))
+    pattern = sensor.pattern(0)
+    crossing = scene.porous.intersect(np.zeros((pattern.size, 3)), pattern.directions(), 39.0).hit
+    scan = render_scan(
+        scene, sensor, pattern, np.eye(4), _trajectory(), 0.0, np.random.default_rng(5)
+    )
+    returned = (scan.label == label_of("wire")).sum() / crossing.sum()
+    expected = min(1.0, 3.0 * 2 * wire_radius / float(sensor.footprint_m(radius_m)))
+    assert returned == pytest.approx(expected * (1 - sensor.dropout), abs=0.04)
