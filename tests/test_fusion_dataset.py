@@ -111,3 +111,21 @@ def test_fuse_command(fixture_root: Path, tmp_path: Path) -> None:
     assert "scan pairs" in result.output
     bad = CliRunner().invoke(main, ["fuse", str(fixture_root), "--set", "fusion.split=3"])
     assert bad.exit_code == 1 and "fusion.split: unknown key" in bad.output
+
+
+def test_fusion_on_simulated_scan_pairs(tiny_sim_root: Path, tmp_path: Path) -> None:
+    out = tmp_path / "fused"
+    report = fuse_dataset(tiny_sim_root, out, progress=False)
+    source = load_dataset(tiny_sim_root, warn=False)
+    assert report.pairs == len(source.where(sensor="livox")) and report.unpaired_livox == 0
+    fused = load_dataset(out, warn=False)
+    for path in fused.path[:5]:
+        with np.load(path, allow_pickle=False) as data:
+            points, labels = data["points"], data["source"]
+        ranges = np.hypot(points[:, 0], points[:, 1])
+        assert np.all(ranges[labels == 0] < 10.0 + 0.2)
+        assert np.all(ranges[labels == 1] >= 10.0 - 0.2)
+        # Both sensors contribute in a vineyard row: Livox near, Velodyne far.
+        assert (labels == 0).sum() > 100 and (labels == 1).sum() > 100
+        voxels = np.floor(points.astype(np.float64) / 0.1).astype(np.int64)
+        assert np.unique(voxels, axis=0).shape[0] == len(points)
