@@ -1,0 +1,196 @@
+"""One interface for every place recogniser: describe clouds, build a database, query it.
+
+A *describer* turns raw metric clouds into descriptors and builds a database that answers
+nearest-place queries. Learned models are wrapped by :class:`ModelDescriber` (preprocess
+-> collate -> forward, Euclidean search); :class:`~vinelpr.models.ScanContext` is a
+describer itself (ring-key shortlist, column-shift distance). So retrieval code can take
+either::
+
+    describer = ModelDescriber(model)            # or ScanContext()
+    db = describer.build_database(describe_manifest(describer, db_manifest))
+    result = db.query(describe_manifest(describer, query_manifest), k=25)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from vinelpr.errors import VinelprError
+
+if TYPE_CHECKING:
+    import torch
+
+    from vinelpr.datasets.manifest import Manifest
+    from vinelpr.preprocess.backbone import ModelInputConfig
+
+__all__ = [
+    "EuclideanDatabase",
+    "ModelDescriber",
+    "PlaceDatabase",
+    "PlaceDescriber",
+    "QueryResult",
+    "describe_manifest",
+]
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """Nearest database rows per query: ``indices`` (Q, k) int64 and ``distances`` (Q, k),
+    ascending; index -1 / distance inf where the database has fewer than k rows."""
+
+    indices: np.ndarray
+    distances: np.ndarray
+
+
+@runtime_checkable
+class PlaceDatabase(Protocol):
+    """Descriptors of mapped places that can be searched."""
+
+    def __len__(self) -> int: ...
+
+    def query(self, descriptors: np.ndarray, k: int = 1) -> QueryResult: ...
+
+
+@runtime_checkable
+class PlaceDescriber(Protocol):
+    """Anything that turns clouds into descriptors and builds a database of them."""
+
+    name: str
+
+    def describe_clouds(self, clouds: Iterable[np.ndarray]) -> np.ndarray: ...
+
+    def build_database(self, descriptors: np.ndarray) -> PlaceDatabase: ...
+
+
+class EuclideanDatabase:
+    """Exact L2 nearest neighbours over (N, D) descriptors (brute force, chunked)."""
+
+    def __init__(self, descriptors: np.ndarray, chunk: int = 1024) -> None:
+        descs = np.asarray(descriptors, dtype=np.float32)
+        if descs.ndim != 2:
+            raise VinelprError(f"database descriptors must be (N, D), got shape {descs.shape}")
+        self.descriptors = descs
+        self.chunk = max(1, int(chunk))
+        self._sq = (descs.astype(np.float64) ** 2).sum(axis=1)
+
+    def __len__(self) -> int:
+        return int(self.descriptors.shape[0])
+
+    def query(self, descriptors: np.ndarray, k: int = 1) -> QueryResult:
+        """The ``k`` nearest database rows of each query row, by Euclidean distance."""
+        q = np.asarray(descriptors, dtype=np.float32)
+        if q.ndim == 1:
+            q = q[None]
+        if q.ndim != 2 or q.shape[1] != self.descriptors.shape[1]:
+            raise VinelprError(
+                f"query descriptors must be (Q, {self.descriptors.shape[1]}), got {q.shape}"
+            )
+        if k < 1:
+            raise VinelprError(f"k must be >= 1, got {k}")
+        n = len(self)
+        indices = np.full((q.shape[0], k), -1, dtype=np.int64)
+        distances = np.full((q.shape[0], k), np.inf)
+        kk = min(k, n)
+        if kk == 0:
+            return QueryResult(indices, distances)
+        db = self.descriptors.astype(np.float64)
+        for lo in range(0, q.shape[0], self.chunk):
+            qc = q[lo : lo + self.chunk].astype(np.float64)
+            d2 = (qc**2).sum(1)[:, None] + self._sq[None, :] - 2.0 * qc @ db.T
+            np.maximum(d2, 0.0, out=d2)
+            part = (
+                np.argpartition(d2, kk - 1, axis=1)[:, :kk]
+                if kk < n
+                else np.tile(np.arange(n), (len(qc), 1))
+            )
+            vals = np.take_along_axis(d2, part, axis=1)
+            order = np.argsort(vals, axis=1, kind="stable")
+            indices[lo : lo + len(qc), :kk] = np.take_along_axis(part, order, axis=1)
+            distances[lo : lo + len(qc), :kk] = np.sqrt(np.take_along_axis(vals, order, axis=1))
+        return QueryResult(indices, distances)
+
+
+class ModelDescriber:
+    """A trained descriptor model as a :class:`PlaceDescriber`.
+
+    Clouds are preprocessed with the model's own input configuration (or ``input_config``),
+    collated ``batch_size`` at a time and passed through the model in eval mode without
+    gradients; the ``global`` output is returned as float32 (N, D).
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        input_config: ModelInputConfig | None = None,
+        batch_size: int = 16,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        if input_config is None:
+            input_config = model.input_config()  # type: ignore[operator]
+        self.model = model
+        self.input_config = input_config
+        self.batch_size = max(1, int(batch_size))
+        self.device = device
+        self.name = str(getattr(model, "name", type(model).__name__))
+
+    def describe_inputs(self, inputs: Iterable[Any]) -> np.ndarray:
+        """Descriptors of already preprocessed :class:`ModelInput` items."""
+        import torch
+
+        from vinelpr.models.batch import batch_to, collate_inputs
+
+        was_training = self.model.training
+        self.model.eval()
+        out: list[np.ndarray] = []
+        try:
+            with torch.no_grad():
+                for chunk in _chunks(inputs, self.batch_size):
+                    batch = batch_to(collate_inputs(chunk), self.device)
+                    desc = self.model(batch)["global"]
+                    out.append(desc.detach().float().cpu().numpy())
+        finally:
+            self.model.train(was_training)
+        if not out:
+            return np.zeros((0, int(getattr(self.model, "descriptor_dim", 0))), np.float32)
+        return np.concatenate(out).astype(np.float32)
+
+    def describe_clouds(self, clouds: Iterable[np.ndarray]) -> np.ndarray:
+        """Descriptors (N, D) of raw metric clouds."""
+        from vinelpr.preprocess.backbone import preprocess_cloud
+
+        cfg = self.input_config
+        return self.describe_inputs(preprocess_cloud(c, cfg) for c in clouds)
+
+    def build_database(self, descriptors: np.ndarray) -> EuclideanDatabase:
+        """Exact Euclidean search over the descriptors."""
+        return EuclideanDatabase(descriptors)
+
+
+def _chunks(items: Iterable[Any], size: int) -> Iterator[list[Any]]:
+    chunk: list[Any] = []
+    for item in items:
+        chunk.append(item)
+        if len(chunk) == size:
+            yield chunk
+            chunk = []
+    if chunk:
+        yield chunk
+
+
+def describe_manifest(
+    describer: PlaceDescriber,
+    manifest: Manifest,
+    reader: Callable[[str], np.ndarray] | None = None,
+) -> np.ndarray:
+    """Descriptors of every scan of ``manifest`` (row order), read with ``reader``
+    (default :func:`vinelpr.io.read_cloud`)."""
+    if reader is None:
+        from vinelpr.io import read_cloud
+
+        reader = read_cloud
+    paths = manifest.column("path")
+    return describer.describe_clouds(reader(str(path)) for path in paths)
