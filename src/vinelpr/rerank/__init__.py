@@ -1,1 +1,70 @@
-"""vinelpr.rerank."""
+"""vinelpr.rerank: the learned re-ranking head, candidate mining and its training.
+
+Typical use::
+
+    from vinelpr.datasets.splits import tempo_vine_test_pairs, tempo_vine_train
+    from vinelpr.rerank import load_head, save_head, train_rerank_head
+    from vinelpr.retrieval import evaluate_protocol
+
+    head, report = train_rerank_head(manifest, descriptors, tempo_vine_train(manifest))
+    save_head("runs/x/rerank.pt", head)
+    result = evaluate_protocol(manifest, descriptors, tempo_vine_test_pairs(manifest),
+                               rerank_head=load_head("runs/x/rerank.pt"))
+"""
+
+from __future__ import annotations
+
+from vinelpr.rerank.checkpoint import (
+    HEAD_FORMAT,
+    HEAD_FORMAT_VERSION,
+    HeadFileError,
+    load_head,
+    save_head,
+)
+from vinelpr.rerank.head import (
+    DEFAULT_HIDDEN,
+    INPUT_NAMES,
+    HeadComplexity,
+    RerankHead,
+    canonical_inputs,
+)
+from vinelpr.rerank.metrics import roc_auc
+from vinelpr.rerank.mining import (
+    DEFAULT_K,
+    NEGATIVE_RADIUS,
+    POSITIVE_RADIUS,
+    CandidatePairs,
+    mine_candidates,
+)
+from vinelpr.rerank.train import (
+    RerankTrainConfig,
+    RerankTrainReport,
+    train_head,
+    train_rerank_head,
+)
+from vinelpr.retrieval.ranking import reorder_top_k, rerank_search
+
+__all__ = [
+    "DEFAULT_HIDDEN",
+    "DEFAULT_K",
+    "HEAD_FORMAT",
+    "HEAD_FORMAT_VERSION",
+    "INPUT_NAMES",
+    "NEGATIVE_RADIUS",
+    "POSITIVE_RADIUS",
+    "CandidatePairs",
+    "HeadComplexity",
+    "HeadFileError",
+    "RerankHead",
+    "RerankTrainConfig",
+    "RerankTrainReport",
+    "canonical_inputs",
+    "load_head",
+    "mine_candidates",
+    "reorder_top_k",
+    "rerank_search",
+    "roc_auc",
+    "save_head",
+    "train_head",
+    "train_rerank_head",
+]

@@ -1,0 +1,156 @@
+"""The learned re-ranking head (METHOD.md section 5).
+
+An MLP scores a (query, candidate) descriptor pair: the input is the concatenation of
+``q`` and ``d`` and optionally ``q*d`` and ``q-d``; Linear(in, 256), ReLU, Linear(256, 64),
+ReLU, Linear(64, 1) gives a logit (probability = sigmoid).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from vinelpr.retrieval.errors import RetrievalError
+
+__all__ = ["DEFAULT_HIDDEN", "INPUT_NAMES", "HeadComplexity", "RerankHead", "canonical_inputs"]
+
+#: Feature blocks a head can use, in the order they are concatenated.
+INPUT_NAMES: tuple[str, ...] = ("q", "d", "q*d", "q-d")
+DEFAULT_HIDDEN: tuple[int, ...] = (256, 64)
+
+
+def canonical_inputs(inputs: Sequence[str]) -> tuple[str, ...]:
+    """Validate a feature combination and return it in the concatenation order."""
+    names = [inputs] if isinstance(inputs, str) else list(inputs)
+    unknown = [name for name in names if name not in INPUT_NAMES]
+    if unknown or len(set(names)) != len(names) or not {"q", "d"} <= set(names):
+        raise RetrievalError(
+            f"re-ranking inputs {names} invalid: give distinct names from {list(INPUT_NAMES)} "
+            "including 'q' and 'd'"
+        )
+    return tuple(name for name in INPUT_NAMES if name in names)
+
+
+@dataclass(frozen=True)
+class HeadComplexity:
+    """Size and cost of one (query, candidate) evaluation of the head.
+
+    ``flops`` are the multiply-accumulates of the linear layers as fvcore counts them
+    (the paper's FLOPs column); ``macs`` = ``flops / 2``, the paper's own MACs
+    convention (METHOD.md section 5). Biases and activations are not counted.
+    """
+
+    params: int
+    flops: int
+    macs: int
+
+
+class RerankHead(nn.Module):
+    """MLP re-ranker over descriptor pairs.
+
+    ``inputs``: a subset of {"q", "d", "q*d", "q-d"} containing "q" and "d";
+    ``forward(q, d)`` takes (..., D) descriptors and returns logits of shape (...,).
+    """
+
+    def __init__(
+        self,
+        descriptor_dim: int = 192,
+        inputs: Sequence[str] = ("q", "d"),
+        hidden: Sequence[int] = DEFAULT_HIDDEN,
+    ) -> None:
+        super().__init__()
+        if int(descriptor_dim) < 1:
+            raise RetrievalError(f"descriptor_dim must be >= 1, got {descriptor_dim}")
+        widths = [int(w) for w in hidden]
+        if any(w < 1 for w in widths):
+            raise RetrievalError(f"hidden widths must be >= 1, got {list(hidden)}")
+        self.descriptor_dim = int(descriptor_dim)
+        self.inputs = canonical_inputs(inputs)
+        self.hidden = tuple(widths)
+        layers: list[nn.Module] = []
+        width = self.in_features
+        for out in widths:
+            layers += [nn.Linear(width, out), nn.ReLU()]
+            width = out
+        layers.append(nn.Linear(width, 1))
+        self.mlp = nn.Sequential(*layers)
+        #: int64 scan keys of the data the head was trained on (see ``scan_keys``).
+        self.training_query_keys: np.ndarray | None = None
+        #: Training summary stored with the head (plain JSON-able values).
+        self.training_info: dict[str, Any] = {}
+
+    @property
+    def in_features(self) -> int:
+        """Width of the concatenated input."""
+        return self.descriptor_dim * len(self.inputs)
+
+    def features(self, q: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """Concatenated input blocks (..., in_features)."""
+        if q.shape != d.shape or q.shape[-1] != self.descriptor_dim:
+            raise RetrievalError(
+                f"re-ranking head expects q and d of equal shape (..., {self.descriptor_dim}), "
+                f"got {tuple(q.shape)} and {tuple(d.shape)}"
+            )
+        blocks = {"q": q, "d": d}
+        if "q*d" in self.inputs:
+            blocks["q*d"] = q * d
+        if "q-d" in self.inputs:
+            blocks["q-d"] = q - d
+        return torch.cat([blocks[name] for name in self.inputs], dim=-1)
+
+    def forward(self, q: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """Logits of ``d`` being the same place as ``q``: shape ``q.shape[:-1]``."""
+        return self.mlp(self.features(q, d)).squeeze(-1)
+
+    def score_candidates(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """Probabilities (Q, K) for queries (Q, D) and their candidates (Q, K, D)."""
+        q = np.asarray(queries, dtype=np.float32)
+        c = np.asarray(candidates, dtype=np.float32)
+        if q.ndim != 2 or c.ndim != 3 or c.shape[0] != q.shape[0] or c.shape[2] != q.shape[1]:
+            raise RetrievalError(
+                f"score_candidates needs queries (Q, D) and candidates (Q, K, D), "
+                f"got {q.shape} and {c.shape}"
+            )
+        parameter = next(self.parameters())
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                qt = torch.from_numpy(q).to(parameter.device)
+                ct = torch.from_numpy(c).to(parameter.device)
+                logits = self(qt[:, None, :].expand_as(ct), ct)
+                probs = torch.sigmoid(logits)
+        finally:
+            self.train(was_training)
+        return probs.float().cpu().numpy()
+
+    def complexity(self) -> HeadComplexity:
+        """Parameters and per-pair FLOPs / MACs (see :class:`HeadComplexity`)."""
+        params = sum(p.numel() for p in self.parameters())
+        flops = sum(m.in_features * m.out_features for m in self.mlp if isinstance(m, nn.Linear))
+        return HeadComplexity(params=int(params), flops=int(flops), macs=int(flops) // 2)
+
+    def config_dict(self) -> dict[str, Any]:
+        """The constructor arguments as plain JSON-able values."""
+        return {
+            "descriptor_dim": self.descriptor_dim,
+            "inputs": list(self.inputs),
+            "hidden": list(self.hidden),
+        }
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> RerankHead:
+        """A new (untrained) head from :meth:`config_dict` output."""
+        allowed = {"descriptor_dim", "inputs", "hidden"}
+        unknown = sorted(set(config) - allowed)
+        if unknown:
+            raise RetrievalError(f"unknown re-ranking head config keys {unknown}")
+        return cls(**config)
+
+    def extra_repr(self) -> str:
+        return f"descriptor_dim={self.descriptor_dim}, inputs={list(self.inputs)}"
