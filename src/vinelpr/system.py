@@ -7,7 +7,7 @@ import os
 import platform
 from importlib.metadata import PackageNotFoundError, version
 
-OPTIONAL_PACKAGES = ("faiss-cpu", "embreex", "trimesh", "rosbags", "spconv", "matplotlib")
+OPTIONAL_PACKAGES = ("faiss-cpu", "embreex", "rosbags", "pyproj", "spconv", "matplotlib")
 
 
 def _package_version(name: str) -> str:
