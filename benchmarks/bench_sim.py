@@ -1,14 +1,25 @@
-"""Simulator speed: Embree vs the numpy oracle caster, and scans/s of the whole pipeline.
+"""Simulator speed per sensor against the numpy oracle, points per scan, and the whole pipeline.
 
-1. Ray casting. The world of one demo campaign (pre-harvest, the densest canopy)
-   and a VLP-16 frame from a pose inside a row. Embree casts the full frame
-   against the full scene. For the ratio, both casters take the same subset of the
-   rays against the same scene cropped to a few metres around the sensor (the
-   brute-force oracle cannot take the full scene in reasonable time).
-2. Pipeline. ``simulate`` on part of the demo preset (render + write, Livox and
-   Velodyne) with 1 and with 2 worker processes; scans/s and the speed-up.
+1. Sensors. The ``tempo-vine`` preset geometry (12 rows of 99-107 m, a pergola
+   block, landmarks) on one campaign per stage of the paper: 02 early growth,
+   05 flowering, 08 pre-harvest. For each sensor (VLP-16, Mid-360, OS1-16 on
+   their default mounts), frames from poses spread along run1 inside the rows;
+   the same poses for every stage. Speed is CPU time per scan of the whole
+   render (rays, Embree casts, porous layers, detection, noise; no file
+   writing), measured with ``time.process_time``: it counts only this process's
+   time, so it is the figure of one quiet core even when other jobs share the
+   machine. Scans/s/core = 1 / that time.
+   Oracle: the same ``render_scan`` with the brute-force numpy caster, on every
+   N-th ray of a frame of the pre-harvest world (the full frame would take
+   minutes), extrapolated to the full frame by rays; its points are compared with
+   Embree's on the same rays.
+2. Points per scan per sensor and stage (mean and spread over the frames).
+3. Pipeline. ``simulate`` on part of the demo preset (render + CSV write,
+   Livox and Velodyne) with 1 and with 2 worker processes: scans/s, the
+   speed-up, and the CPU time split between building worlds, rendering and
+   writing the CSV files.
 
-    python benchmarks/bench_sim.py [--scans 40] [--repeats 5] [--crop 6] [--ray-step 16]
+    python benchmarks/bench_sim.py [--scans 20] [--oracle-step 256] [--pipeline-scans 40]
 """
 
 from __future__ import annotations
@@ -18,6 +29,7 @@ import os
 import statistics
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -25,67 +37,161 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 from vinelpr.sim import get_preset, simulate
-from vinelpr.sim.meshing import Mesh
 from vinelpr.sim.pipeline import FrameRenderer
-from vinelpr.sim.plan import sensor_mount
+from vinelpr.sim.plan import FRAME_PERIOD_S, sensor_mount
 from vinelpr.sim.presets import with_selection
-from vinelpr.sim.raycast import EmbreeCaster, NumpyCaster
-from vinelpr.sim.sensors import sensor_model
-from vinelpr.sim.trajectory import pose_matrices
+from vinelpr.sim.scan import ScanPoints, SceneCaster, render_scan
+from vinelpr.sim.sensors import Pattern, sensor_model
+from vinelpr.sim.trajectory import Trajectory
+
+STAGES = {"02": "early growth", "05": "flowering", "08": "pre-harvest"}
+SENSORS = {"velodyne": "VLP-16", "livox": "Mid-360", "ouster": "OS1-16"}
+DENSEST = "08"
 
 
-def _median_time(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+@dataclass
+class SensorRun:
+    """Measurements of one sensor on one stage."""
+
+    cpu_ms: list[float]
+    wall_ms: list[float]
+    points: list[int]
+    rays: int
 
 
-def bench_casting(repeats: int, crop_m: float, ray_step: int) -> None:
-    cfg = with_selection(get_preset("demo"), campaigns=["08"])
+def _poses(trajectory: Trajectory, n: int) -> np.ndarray:
+    """``n`` frame start times spread along the run, all inside a row."""
+    inside = trajectory.time[trajectory.segment >= 0]
+    return inside[np.linspace(0, inside.size - 1, n + 2).astype(int)[1:-1]]
+
+
+def _render(
+    scene: SceneCaster,
+    renderer: FrameRenderer,
+    sensor: str,
+    trajectory: Trajectory,
+    start: float,
+    pattern: Pattern | None = None,
+) -> ScanPoints:
+    mount = next(s for s in renderer.cfg.sensors if s.name == sensor)
+    model = sensor_model(mount.model)
+    frame = round(start / FRAME_PERIOD_S)
+    return render_scan(
+        scene,
+        model,
+        model.pattern(frame) if pattern is None else pattern,
+        sensor_mount(mount),
+        trajectory,
+        start,
+        np.random.default_rng(frame),
+    )
+
+
+def _every(pattern: Pattern, step: int) -> Pattern:
+    """Every ``step``-th ray of a frame (still in firing order)."""
+    sl = slice(None, None, step)
+    return Pattern(
+        pattern.azimuth[sl],
+        pattern.elevation[sl],
+        pattern.time[sl],
+        pattern.ring[sl],
+        pattern.origin_offset_m,
+        unit=pattern.directions()[sl],
+    )
+
+
+def bench_sensors(n_scans: int, oracle_step: int) -> None:
+    cfg = with_selection(get_preset("tempo-vine"), campaigns=list(STAGES), sensors=list(SENSORS))
     renderer = FrameRenderer(cfg)
-    scene = renderer.scene("08")
-    traj = renderer.trajectory("08", "vineyard", "run1")
-    t0 = float(traj.time[np.flatnonzero(traj.segment >= 0)[len(traj.time) // 4]])
-    mount = sensor_mount(next(s for s in cfg.sensors if s.name == "velodyne"))
-    pattern = sensor_model("vlp16").pattern(0)
-    xyz, rpy = traj.pose(np.array([t0]))
-    R = pose_matrices(rpy)[0] @ mount[:3, :3]
-    origin = xyz[0] + pose_matrices(rpy)[0] @ mount[:3, 3]
-    dirs = pattern.directions() @ R.T
-    origins = np.broadcast_to(origin, dirs.shape)
-    n_faces = scene.solid.n_faces
-    scene.solid.intersect(origins[:1], dirs[:1], 1.0)  # the BVH is built on the first query
-    full = _median_time(lambda: scene.solid.intersect(origins, dirs, 130.0), repeats)
+    trajectory = renderer.trajectory(DENSEST, "vineyard", "run1")
+    starts = _poses(trajectory, n_scans)
+    runs: dict[tuple[str, str], SensorRun] = {}
+    print(f"tempo-vine geometry, {n_scans} frames per sensor and stage, poses inside the rows")
+    for campaign, stage in STAGES.items():
+        t0, c0 = time.perf_counter(), time.process_time()
+        scene = renderer.scene(campaign)  # world + Embree scene, reused by every frame
+        faces = scene.n_faces
+        print(
+            f"  {campaign} {stage}: world and Embree scene ({faces:,} triangles) built in "
+            f"{time.perf_counter() - t0:.1f} s ({time.process_time() - c0:.1f} s CPU, all threads)"
+        )
+        for sensor in SENSORS:
+            _render(scene, renderer, sensor, trajectory, float(starts[0]))  # warm caches
+            run = SensorRun([], [], [], 0)
+            for start in starts:
+                t0, c0 = time.perf_counter(), time.process_time()
+                scan = _render(scene, renderer, sensor, trajectory, float(start))
+                run.cpu_ms.append(1e3 * (time.process_time() - c0))
+                run.wall_ms.append(1e3 * (time.perf_counter() - t0))
+                run.points.append(len(scan))
+                run.rays = scan.n_rays
+            runs[(sensor, campaign)] = run
+
+    # the oracle on the densest world, every oracle_step-th ray of one frame per sensor
+    scene = SceneCaster(renderer.scene(DENSEST).world, backend="numpy")
+    oracle: dict[str, tuple[float, str]] = {}
+    for sensor in SENSORS:
+        mount = next(s for s in cfg.sensors if s.name == sensor)
+        start = float(starts[len(starts) // 2])
+        subset = _every(
+            sensor_model(mount.model).pattern(round(start / FRAME_PERIOD_S)), oracle_step
+        )
+        c0 = time.process_time()
+        slow = _render(scene, renderer, sensor, trajectory, start, subset)
+        per_ray = (time.process_time() - c0) / subset.size
+        fast = _render(renderer.scene(DENSEST), renderer, sensor, trajectory, start, subset)
+        if len(fast) == len(slow):
+            diff = float(np.abs(fast.points[:, :3] - slow.points[:, :3]).max()) if len(fast) else 0
+            agree = f"same {len(fast)} points, max diff {diff:.1e} m"
+        else:
+            agree = f"{len(slow)} vs {len(fast)} points"
+        oracle[sensor] = (
+            1e3 * per_ray * runs[(sensor, DENSEST)].rays,
+            f"{subset.size} rays, {agree}",
+        )
+
+    print()
+    print("Render speed per scan, CPU time of one core (median over the frames; no file writing)")
+    head = " | ".join(f"{STAGES[c]:>12}" for c in STAGES)
     print(
-        f"embree, full scene ({n_faces:,} triangles), {pattern.size:,} rays: "
-        f"{full * 1e3:.1f} ms/scan"
+        f"| sensor  |  rays | {head} | scans/s/core (pre-harvest) | numpy oracle "
+        "| oracle / embree |"
+    )
+    print("|---|---:|" + "---:|" * len(STAGES) + "---:|---:|---:|")
+    for sensor, label in SENSORS.items():
+        cells = " | ".join(f"{statistics.median(runs[(sensor, c)].cpu_ms):9.1f} ms" for c in STAGES)
+        ms = statistics.median(runs[(sensor, DENSEST)].cpu_ms)
+        slow_ms, _ = oracle[sensor]
+        print(
+            f"| {label:7} | {runs[(sensor, DENSEST)].rays:5d} | {cells} | {1e3 / ms:26.1f} | "
+            f"{slow_ms / 1e3:10.1f} s | {slow_ms / ms:14.0f}x |"
+        )
+    print(
+        "oracle: the numpy brute-force caster in the same render_scan on every "
+        f"{oracle_step}-th ray of one pre-harvest frame, extrapolated to the full frame by rays;"
+    )
+    for sensor, label in SENSORS.items():
+        print(f"  {label}: {oracle[sensor][1]} (oracle vs Embree on the same rays)")
+    rate = 1e3 / statistics.median(runs[("velodyne", DENSEST)].cpu_ms)
+    verdict = "met" if rate >= 50 else "NOT met"
+    print(f"target >= 50 scans/s/core for the VLP-16: {verdict} ({rate:.1f} on pre-harvest)")
+    wall = {s: statistics.median(runs[(s, DENSEST)].wall_ms) for s in SENSORS}
+    print(
+        "wall time per pre-harvest scan on this machine now: "
+        + ", ".join(f"{SENSORS[s]} {wall[s]:.1f} ms" for s in SENSORS)
+        + f" (load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)"
     )
 
-    meshes = [s.mesh for s in scene.world.solid]
-    cropped = []
-    for mesh in meshes:
-        tri = mesh.triangles()
-        near = np.linalg.norm(tri.mean(1) - origin, axis=1) < crop_m
-        if near.any():
-            cropped.append(Mesh(tri[near].reshape(-1, 3), np.arange(3 * near.sum()).reshape(-1, 3)))
-    o, d = origins[::ray_step], dirs[::ray_step]
-    fast, slow = EmbreeCaster(cropped), NumpyCaster(cropped)
-    t_fast = _median_time(lambda: fast.intersect(o, d, crop_m), repeats)
-    t_slow = _median_time(lambda: slow.intersect(o, d, crop_m), max(1, repeats // 2))
-    a, b = fast.intersect(o, d, crop_m), slow.intersect(o, d, crop_m)
-    both = a.hit & b.hit
-    agree = float(np.abs(a.distance[both] - b.distance[both]).max()) if both.any() else 0.0
-    per_ray = (t_slow / o.shape[0]) / (t_fast / o.shape[0])
-    print(
-        f"cropped scene ({fast.n_faces:,} triangles within {crop_m:g} m), {o.shape[0]:,} rays: "
-        f"embree {t_fast * 1e3:.2f} ms, numpy {t_slow * 1e3:.0f} ms -> numpy/embree = "
-        f"{per_ray:.0f}x (max distance difference {agree:.1e} m)"
-    )
-    estimate = t_slow / o.shape[0] * pattern.size * (n_faces / max(fast.n_faces, 1))
-    print(f"numpy caster on a full scan would take about {estimate:.0f} s ({estimate / full:.0f}x)")
+    print()
+    print("Points per scan (mean +- std over the frames)")
+    print("| sensor  | " + " | ".join(f"{STAGES[c]:>16}" for c in STAGES) + " |")
+    print("|---|" + "---:|" * len(STAGES))
+    for sensor, label in SENSORS.items():
+        cells = " | ".join(
+            f"{np.mean(runs[(sensor, c)].points):8,.0f} +- {np.std(runs[(sensor, c)].points):5,.0f}"
+            for c in STAGES
+        )
+        print(f"| {label:7} | {cells} |")
 
 
 def bench_pipeline(scans: int) -> None:
@@ -93,27 +199,32 @@ def bench_pipeline(scans: int) -> None:
     trajectory = cfg.trajectory.model_copy(update={"max_scans_per_run": scans})
     cfg = cfg.model_copy(update={"trajectory": trajectory})
     rates = {}
+    print()
+    print("Pipeline: simulate() on the demo preset, campaign 08, render + CSV write")
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
             result = simulate(cfg, out=Path(tmp) / f"w{workers}", workers=workers, progress=False)
             rates[workers] = result.scans_per_second
+            t, n = result.timings, result.n_scans
             print(
-                f"pipeline, {workers} worker(s): {result.n_scans} scans in {result.render_s:.1f} s "
-                f"= {result.scans_per_second:.1f} scans/s ({result.n_points / result.n_scans:,.0f} "
-                "points per scan, render + CSV write)"
+                f"  {workers} worker(s): {n} scans in {result.render_s:.1f} s = "
+                f"{result.scans_per_second:.1f} scans/s ({result.n_points / n:,.0f} points "
+                f"per scan); CPU per scan: render {1e3 * t['render_cpu_s'] / n:.1f} ms, CSV write "
+                f"{1e3 * t['write_cpu_s'] / n:.1f} ms; worlds {t['world_cpu_s']:.1f} s"
             )
-    print(f"speed-up with 2 workers: {rates[2] / rates[1]:.2f}x (on {os.cpu_count()} cores)")
+    print(f"  speed-up with 2 workers: {rates[2] / rates[1]:.2f}x (on {os.cpu_count()} cores)")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scans", type=int, default=40, help="scans per run and sensor")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--crop", type=float, default=6.0, help="crop radius (m) for the ratio")
-    parser.add_argument("--ray-step", type=int, default=16, help="use every N-th ray for the ratio")
+    parser.add_argument("--scans", type=int, default=20, help="frames per sensor and stage")
+    parser.add_argument("--oracle-step", type=int, default=256, help="oracle casts every N-th ray")
+    parser.add_argument("--pipeline-scans", type=int, default=40, help="scans per run and sensor")
+    parser.add_argument("--skip-pipeline", action="store_true")
     args = parser.parse_args()
-    bench_casting(args.repeats, args.crop, args.ray_step)
-    bench_pipeline(args.scans)
+    bench_sensors(args.scans, args.oracle_step)
+    if not args.skip_pipeline:
+        bench_pipeline(args.pipeline_scans)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,9 @@ def test_same_seed_gives_identical_files_whatever_the_worker_count(
 ) -> None:
     parallel = simulate(_small(), out=tmp_path / "parallel", workers=2, progress=False)
     assert parallel.workers == 2
+    # the workers' CPU accounting comes back and is summed
+    assert parallel.timings["render_cpu_s"] > 0 and parallel.timings["write_cpu_s"] > 0
+    assert "ms/scan" in str(parallel)
     reference = _files(sim_dir)
     assert len([k for k in reference if "pointcloud" in k]) == parallel.n_scans == 12
     assert _files(tmp_path / "parallel") == reference

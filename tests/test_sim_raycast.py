@@ -48,6 +48,14 @@ def test_embree_matches_the_numpy_oracle_on_a_small_mesh() -> None:
     cos = np.abs(np.einsum("ij,ij->i", fast.normal[both], slow.normal[both]))
     assert np.all(cos[same_face] > 1 - 1e-5)
     assert np.all(fast.distance[both] <= 9.0)
+    # the lean cast used by the renderer: same hits, |cos| between ray and surface normal
+    for caster, hits in ((EmbreeCaster(meshes), fast), (NumpyCaster(meshes), slow)):
+        distance, face, cos_inc = caster.cast(origins, directions, 9.0)
+        np.testing.assert_array_equal(face, hits.face)
+        np.testing.assert_allclose(distance, hits.distance, rtol=1e-6)
+        expected = np.abs(np.einsum("ij,ij->i", hits.normal, directions))
+        np.testing.assert_allclose(cos_inc, expected, atol=1e-5)
+        assert np.all(cos_inc[~hits.hit] == 0) and np.all(np.isinf(distance[~hits.hit]))
 
 
 def test_hit_distance_and_face_numbering_by_hand() -> None:

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from vinelpr.sim.config import CampaignConfig
+from vinelpr.sim.config import CampaignConfig, SensorConfig
 from vinelpr.sim.foliage import LeafSet
 from vinelpr.sim.meshing import Mesh, boxes, cylinders, height_field
 from vinelpr.sim.phenology import phenology_for_date
+from vinelpr.sim.plan import sensor_mount
+from vinelpr.sim.presets import DEFAULT_MOUNTS
+from vinelpr.sim.raycast import EmbreeCaster
 from vinelpr.sim.scan import SceneCaster, label_of, render_scan
-from vinelpr.sim.sensors import sensor_model
-from vinelpr.sim.trajectory import Trajectory
+from vinelpr.sim.sensors import MID360_ELEVATION_DEG, sensor_model
+from vinelpr.sim.trajectory import BASE_HEIGHT_M, Trajectory
 from vinelpr.sim.world import WIRE_TUBE_RADIUS_M, Surface, World
 
 
@@ -80,7 +85,9 @@ def test_detection_range_depends_on_reflectivity(
     if seen:
         assert fraction > 0.9
     else:
-        assert fraction < 0.05
+        # the soft edge (5 % of the range) still lets about 5 % through 10 m past it;
+        # ~330 frontal rays: 0.12 is the mean plus 6 standard deviations
+        assert fraction < 0.12
 
 
 def test_range_noise_matches_the_sensor_sigma() -> None:
@@ -156,10 +163,80 @@ def test_thin_wires_return_less_often_with_range(radius_m: float) -> None:
     )
     scene = SceneCaster(_world([Surface.make("building", backdrop, 0.8)], [wires]))
     pattern = sensor.pattern(0)
-    crossing = scene.porous.intersect(np.zeros((pattern.size, 3)), pattern.directions(), 39.0).hit
+    crossing = (
+        EmbreeCaster([tubes]).intersect(np.zeros((pattern.size, 3)), pattern.directions(), 39.0).hit
+    )
     scan = render_scan(
         scene, sensor, pattern, np.eye(4), _trajectory(), 0.0, np.random.default_rng(5)
     )
     returned = (scan.label == label_of("wire")).sum() / crossing.sum()
     expected = min(1.0, 3.0 * 2 * wire_radius / float(sensor.footprint_m(radius_m)))
     assert returned == pytest.approx(expected * (1 - sensor.dropout), abs=0.04)
+
+
+def _flat_ground(z: float = 0.0) -> Surface:
+    xs = np.linspace(-60.0, 60.0, 13)
+    return Surface.make("ground", height_field(xs, xs, np.full((13, 13), z)))
+
+
+def test_vlp16_scan_elevations_fall_into_the_real_clusters(real_data_dir: Path) -> None:
+    def clusters(elevation_deg: np.ndarray) -> list[np.ndarray]:
+        ordered = np.sort(elevation_deg)
+        return np.split(ordered, np.flatnonzero(np.diff(ordered) > 0.5) + 1)
+
+    real = np.genfromtxt(real_data_dir / "vlp16_revolution.csv", delimiter=",", names=True)
+    real_xyz = np.stack([real["x"], real["y"], real["z"]], 1)
+    real_xyz = real_xyz[np.linalg.norm(real_xyz, axis=1) > 1.0]
+    real_el = np.degrees(np.arctan2(real_xyz[:, 2], np.hypot(real_xyz[:, 0], real_xyz[:, 1])))
+    # a scan of the VLP-16 on its tilted default mount, driving, inside a closed drum
+    drum = cylinders(np.array([[0.0, 0.0, -30.0]]), np.array([[0.0, 0.0, 30.0]]), 25.0, sides=64)
+    sensor = sensor_model("vlp16")
+    scan = render_scan(
+        SceneCaster(_world([Surface.make("building", drum, 0.6)])),
+        sensor,
+        sensor.pattern(4),
+        sensor_mount(DEFAULT_MOUNTS["velodyne"]),
+        _trajectory(speed=1.0),
+        0.0,
+        np.random.default_rng(6),
+    )
+    assert len(scan) > 0.95 * scan.n_rays
+    xyz = scan.points[:, :3].astype(np.float64)
+    sim_el = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
+    real_c, sim_c = clusters(real_el), clusters(sim_el)
+    assert len(real_c) == len(sim_c) == 16
+    for r, s in zip(real_c, sim_c, strict=True):
+        assert np.median(s) == pytest.approx(np.median(r), abs=0.02)
+        assert s.max() - s.min() < 0.05  # range noise runs along the ray: elevation is exact
+
+
+@pytest.mark.parametrize("mount_z", [DEFAULT_MOUNTS["livox"].xyz_m[2], 1.6])
+def test_mid360_nearest_ground_return_follows_mount_height_and_lower_edge(mount_z: float) -> None:
+    mount_cfg = DEFAULT_MOUNTS["livox"]
+    mount_cfg = SensorConfig(
+        name=mount_cfg.name, model=mount_cfg.model, xyz_m=(*mount_cfg.xyz_m[:2], mount_z)
+    )
+    height = BASE_HEIGHT_M + mount_z  # sensor above the flat ground
+    sensor = sensor_model("mid360")
+    scene = SceneCaster(_world([_flat_ground()]))
+    nearest = []
+    for frame in range(3):
+        scan = render_scan(
+            scene,
+            sensor,
+            sensor.pattern(frame),
+            sensor_mount(mount_cfg),
+            _trajectory(z=BASE_HEIGHT_M),
+            0.0,
+            np.random.default_rng(frame),
+        )
+        xyz = scan.points[:, :3].astype(np.float64)
+        assert np.allclose(xyz[:, 2], -height, atol=0.1)  # only the ground is there
+        nearest.append(np.hypot(xyz[:, 0], xyz[:, 1]).min())
+    edge = np.radians(-MID360_ELEVATION_DEG[0])
+    expected = height / np.tan(edge)
+    # tolerance: 5 sigma of the range noise (the minimum is taken over many near-edge
+    # returns), plus the lowest ray of a frame lying within 0.05 deg of the edge
+    # (d(distance)/d(elevation) = height / sin^2(7 deg))
+    tolerance = 5 * sensor.range_sigma_m + height / np.sin(edge) ** 2 * np.radians(0.05)
+    assert np.array(nearest) == pytest.approx(expected, abs=tolerance)

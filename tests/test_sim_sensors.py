@@ -135,15 +135,19 @@ def test_mid360_elevation_range_and_points_per_frame() -> None:
     assert np.unique(np.floor(az / 10.0)).size == 36
 
 
-def _coverage(frames: range) -> float:
+def _coverage(frames: range, cell_deg: float = 1.0) -> float:
+    """Share of the field of view's solid angle hit by the frames' rays (cells of cell_deg)."""
     lo, hi = MID360_ELEVATION_DEG
-    hit = np.zeros((360, int(hi - lo)), dtype=bool)
+    n_az, n_el = round(360 / cell_deg), round((hi - lo) / cell_deg)
+    hit = np.zeros((n_az, n_el), dtype=bool)
     for f in frames:
         p = sensor_model("mid360").pattern(f)
-        i = np.floor(np.degrees(p.azimuth)).astype(int) % 360
-        j = np.clip(np.floor(np.degrees(p.elevation) - lo).astype(int), 0, hit.shape[1] - 1)
+        i = np.floor(np.degrees(p.azimuth) / cell_deg).astype(int) % n_az
+        j = np.clip(np.floor((np.degrees(p.elevation) - lo) / cell_deg).astype(int), 0, n_el - 1)
         hit[i, j] = True
-    return float(hit.mean())
+    # a cell's solid angle is proportional to the cosine of its elevation
+    weight = np.cos(np.radians(lo + cell_deg * (np.arange(n_el) + 0.5)))[None, :]
+    return float((hit * weight).sum() / (weight.sum() * n_az))
 
 
 def test_mid360_is_non_repetitive_and_coverage_accumulates() -> None:
@@ -157,6 +161,10 @@ def test_mid360_is_non_repetitive_and_coverage_accumulates() -> None:
     assert one < 0.6
     assert five > one + 0.15
     assert twenty > five and twenty > 0.95
+    # on half-degree cells: one frame covers a fifth of the solid angle, ten frames most of it
+    fine_one, fine_ten = _coverage(range(1), 0.5), _coverage(range(10), 0.5)
+    assert fine_one < 0.3
+    assert fine_ten > 3 * fine_one and fine_ten > 0.85
 
 
 def test_detection_range_follows_reflectivity_data_sheet() -> None:

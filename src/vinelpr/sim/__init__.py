@@ -10,7 +10,8 @@ Modules: ``config`` (typed configuration), ``presets``, ``phenology`` (season
 parameters), ``layout`` (permanent structure), ``foliage`` and ``world`` (the
 surfaces of one campaign), ``raycast`` (Embree and a numpy oracle), ``sensors``
 (VLP-16, Mid-360, OS1-16), ``trajectory``, ``gps``, ``scan`` (rendering a
-frame), ``plan``, ``output`` / ``blt`` (writers), ``pipeline`` and ``preview``.
+frame), ``plan``, ``output`` / ``blt`` (writers), ``pipeline``, ``preview`` and
+``preview_gallery`` (pictures of each sensor at each stage).
 """
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ from vinelpr.sim.sensors import sensor_model
 from vinelpr.sim.trajectory import Trajectory
 from vinelpr.sim.world import build_world
 
-__all__ = ["FrameJob", "FrameRenderer", "SimResult", "simulate"]
+__all__ = ["ChunkStats", "FrameJob", "FrameRenderer", "SimResult", "simulate"]
 
 _CHUNK = 12
 
@@ -51,6 +51,24 @@ class FrameJob:
     frame_index: tuple[int, ...]
     start_s: tuple[float, ...]
     timestamp_ns: tuple[int, ...]
+
+
+@dataclass
+class ChunkStats:
+    """Scans and points written by a chunk, and the CPU seconds of its three phases."""
+
+    scans: int = 0
+    points: int = 0
+    world_cpu_s: float = 0.0  # building the campaign's world and ray-casting scene
+    render_cpu_s: float = 0.0
+    write_cpu_s: float = 0.0
+
+    def add(self, other: ChunkStats) -> None:
+        self.scans += other.scans
+        self.points += other.points
+        self.world_cpu_s += other.world_cpu_s
+        self.render_cpu_s += other.render_cpu_s
+        self.write_cpu_s += other.write_cpu_s
 
 
 @dataclass(frozen=True)
@@ -88,6 +106,13 @@ class SimResult:
             f"  {self.elapsed_s:.1f} s in all, {self.scans_per_second:.1f} scans/s "
             f"with {self.workers} worker(s)",
         ]
+        if "render_cpu_s" in self.timings and self.n_scans:
+            t, n = self.timings, self.n_scans
+            lines.append(
+                f"  CPU: {t['world_cpu_s']:.1f} s building worlds, "
+                f"{t['render_cpu_s']:.1f} s rendering ({1e3 * t['render_cpu_s'] / n:.1f} ms/scan), "
+                f"{t['write_cpu_s']:.1f} s writing ({1e3 * t['write_cpu_s'] / n:.1f} ms/scan)"
+            )
         lines += [f"  {name}: {path}" for name, path in self.files.items()]
         return "\n".join(lines)
 
@@ -138,18 +163,25 @@ class FrameRenderer:
             rng,
         )
 
-    def render(self, job: FrameJob) -> tuple[int, int]:
-        """Render and write a chunk; returns (scans, points) written."""
+    def render(self, job: FrameJob) -> ChunkStats:
+        """Render and write a chunk; returns what was written and the CPU time spent."""
         if self.root is None:
             raise ConfigError("this renderer has no output folder")
-        points = 0
+        t0 = time.process_time()
+        self.scene(job.campaign)
+        self.trajectory(job.campaign, job.block, job.kind)
+        stats = ChunkStats(scans=len(job.frame_index), world_cpu_s=time.process_time() - t0)
         for index, start, stamp in zip(job.frame_index, job.start_s, job.timestamp_ns, strict=True):
+            t0 = time.process_time()
             scan = self.render_frame(job.campaign, job.block, job.kind, job.sensor, index, start)
+            t1 = time.process_time()
             output.write_scan_file(
                 self.cfg, self.root, job.site, job.folder, job.sensor, stamp, scan.points
             )
-            points += len(scan)
-        return len(job.frame_index), points
+            stats.points += len(scan)
+            stats.render_cpu_s += t1 - t0
+            stats.write_cpu_s += time.process_time() - t1
+        return stats
 
 
 _WORKER: FrameRenderer | None = None
@@ -160,7 +192,7 @@ def _init_worker(config_json: str, root: str) -> None:
     _WORKER = FrameRenderer(SimConfig.model_validate_json(config_json), Path(root))
 
 
-def _run_job(job: FrameJob) -> tuple[int, int]:
+def _run_job(job: FrameJob) -> ChunkStats:
     if _WORKER is None:  # pragma: no cover - set by the pool initializer
         raise RuntimeError("worker not initialised")
     return _WORKER.render(job)
@@ -191,17 +223,17 @@ def frame_jobs(plans: Iterable[RunPlan], chunk: int = _CHUNK) -> list[FrameJob]:
 
 def _execute(
     cfg: SimConfig, root: Path, jobs: list[FrameJob], workers: int, progress: bool
-) -> tuple[int, int]:
+) -> ChunkStats:
     """Render and write every job, in this process or in ``workers`` processes."""
     from tqdm import tqdm
 
     total = sum(len(j.frame_index) for j in jobs)
-    scans = points = 0
+    stats = ChunkStats()
     with contextlib.ExitStack() as stack:
         bar = stack.enter_context(
             tqdm(total=total, unit="scan", disable=not progress, desc="simulate")
         )
-        results: Iterator[tuple[int, int]]
+        results: Iterator[ChunkStats]
         if workers == 1:
             renderer = FrameRenderer(cfg, root)
             results = (renderer.render(job) for job in jobs)
@@ -215,10 +247,10 @@ def _execute(
                 )
             )
             results = pool.map(_run_job, jobs)
-        for n, p in results:
-            scans, points = scans + n, points + p
-            bar.update(n)
-    return scans, points
+        for chunk in results:
+            stats.add(chunk)
+            bar.update(chunk.scans)
+    return stats
 
 
 def _prepare_output(cfg: SimConfig, root: Path) -> None:
@@ -313,9 +345,14 @@ def simulate(
     jobs = frame_jobs(plans)
     workers = max(1, min(workers, len(jobs)))
     t0 = time.perf_counter()
-    n_scans, n_points = _execute(cfg, root, jobs, workers, progress)
+    stats = _execute(cfg, root, jobs, workers, progress)
+    n_scans, n_points = stats.scans, stats.points
     render_s = time.perf_counter() - t0
     timings["render_s"] = render_s
+    # CPU seconds summed over the workers
+    timings["world_cpu_s"] = stats.world_cpu_s
+    timings["render_cpu_s"] = stats.render_cpu_s
+    timings["write_cpu_s"] = stats.write_cpu_s
 
     if preview:
         from vinelpr.sim.preview import write_preview

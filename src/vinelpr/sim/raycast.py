@@ -32,9 +32,11 @@ class Hits:
         return self.face >= 0
 
 
-def _check_rays(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    o = np.asarray(origins, dtype=np.float64)
-    d = np.asarray(directions, dtype=np.float64)
+def _check_rays(
+    origins: np.ndarray, directions: np.ndarray, dtype: type = np.float64
+) -> tuple[np.ndarray, np.ndarray]:
+    o = np.ascontiguousarray(origins, dtype=dtype)
+    d = np.ascontiguousarray(directions, dtype=dtype)
     if o.ndim != 2 or o.shape[1] != 3 or d.shape != o.shape:
         raise VinelprError(
             f"rays need origins and directions of shape (N, 3), got {o.shape}, {d.shape}"
@@ -67,34 +69,71 @@ class EmbreeCaster:
         self._geom_offset_arr = np.asarray([*self._geom_offset, 0], dtype=np.int64)
         self.n_faces = int(self.face_offset[-1])
 
-    def intersect(
-        self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf
-    ) -> Hits:
-        """Nearest hit of each ray with distance in (0, t_max]."""
-        o, d = _check_rays(origins, directions)
+    def prepare(self) -> None:
+        """Build the acceleration structure now (Embree builds it on the first query)."""
+        self.intersect(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), 1e-6)
+
+    def _run(
+        self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Cast float32 rays: (origins, directions, distance, face, raw normal); misses -1/inf."""
+        o, d = _check_rays(origins, directions, np.float32)
         n = o.shape[0]
-        tmax = np.broadcast_to(np.asarray(t_max, dtype=np.float64), (n,))
-        distance = np.full(n, np.inf)
-        face = np.full(n, -1, dtype=np.int64)
-        normal = np.zeros((n, 3))
+        # Embree writes each ray's hit distance into this array: it must be our own copy
+        limit = np.empty(n, dtype=np.float32)
+        limit[:] = np.minimum(t_max, 1e30)
         if n == 0 or not self._geom_offset:
-            return Hits(distance, face, normal)
-        limit = np.minimum(tmax, 1e30).astype(np.float32)
+            return o, d, np.full(n, np.inf, np.float32), np.full(n, -1, np.int64), np.zeros((n, 3))
         active = limit > 0
+        everyone = bool(active.all())
         out = self._scene.run(
-            np.ascontiguousarray(o[active], dtype=np.float32),
-            np.ascontiguousarray(d[active], dtype=np.float32),
-            dists=np.ascontiguousarray(limit[active]),
+            o if everyone else o[active],
+            d if everyone else d[active],
+            dists=limit if everyone else limit[active],
             output=1,
         )
         geom = out["geomID"].astype(np.int64)
-        ok = geom >= 0
-        idx = np.flatnonzero(active)[ok]
-        distance[idx] = out["tfar"][ok]
-        face[idx] = self._geom_offset_arr[geom[ok]] + out["primID"][ok]
-        ng = out["Ng"][ok].astype(np.float64)
-        normal[idx] = ng / np.maximum(np.linalg.norm(ng, axis=1, keepdims=True), 1e-30)
-        return Hits(distance, face, normal)
+        miss = geom < 0
+        # geomID -1 (a miss) picks the trailing 0 of the offsets; overwritten just below
+        face_a = self._geom_offset_arr[geom] + out["primID"]
+        face_a[miss] = -1
+        dist_a = out["tfar"]
+        dist_a[miss] = np.inf
+        ng_a = out["Ng"]
+        ng_a[miss] = 0.0  # the normal of a miss is undefined
+        if everyone:
+            return o, d, dist_a, face_a, ng_a
+        distance = np.full(n, np.inf, np.float32)
+        face = np.full(n, -1, dtype=np.int64)
+        ng = np.zeros((n, 3), np.float32)
+        distance[active], face[active], ng[active] = dist_a, face_a, ng_a
+        return o, d, distance, face, ng
+
+    def intersect(
+        self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf
+    ) -> Hits:
+        """Nearest hit of each ray with distance in (0, t_max].
+
+        Rays are cast in float32 (Embree's precision); float32 contiguous input is
+        used without a copy.
+        """
+        _, _, distance, face, ng = self._run(origins, directions, t_max)
+        ng = ng.astype(np.float64)
+        length = np.sqrt(np.einsum("ij,ij->i", ng, ng))
+        return Hits(distance.astype(np.float64), face, ng / np.maximum(length, 1e-30)[:, None])
+
+    def cast(
+        self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Lean nearest hits: distance (float32, inf on a miss), face (-1), |cos incidence|.
+
+        The cosine between each ray and the hit surface's normal (0 on a miss) is all
+        a LiDAR model needs of the normal.
+        """
+        _, d, distance, face, ng = self._run(origins, directions, t_max)
+        dot = np.abs(np.einsum("ij,ij->i", ng, d))
+        norm = np.sqrt(np.einsum("ij,ij->i", ng, ng))
+        return distance, face, dot / np.maximum(norm, 1e-30)
 
 
 class NumpyCaster:
@@ -105,6 +144,17 @@ class NumpyCaster:
         self._tri = np.concatenate(tris) if tris else np.zeros((0, 3, 3))
         self.n_faces = int(self._tri.shape[0])
         self._chunk = chunk
+
+    def prepare(self) -> None:
+        """Nothing to build for the brute-force caster."""
+
+    def cast(
+        self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Lean nearest hits as :meth:`EmbreeCaster.cast` gives them."""
+        hits = self.intersect(origins, directions, t_max)
+        cos = np.abs(np.einsum("ij,ij->i", hits.normal, np.asarray(directions, np.float64)))
+        return hits.distance.astype(np.float32), hits.face, cos
 
     def intersect(
         self, origins: np.ndarray, directions: np.ndarray, t_max: np.ndarray | float = np.inf

@@ -21,7 +21,7 @@ frames shipped with the tests.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -65,13 +65,17 @@ class Pattern:
     time: np.ndarray  # (N,) s from the frame start
     ring: np.ndarray  # (N,) laser / line index (by elevation for the spinning sensors)
     origin_offset_m: float = 0.0  # beam origin distance from the axis, along the azimuth
+    #: precomputed unit directions (N, 3), read-only; computed from the angles when None
+    unit: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def size(self) -> int:
         return int(self.azimuth.size)
 
     def directions(self) -> np.ndarray:
-        """Unit ray directions (N, 3)."""
+        """Unit ray directions (N, 3) (read-only when precomputed)."""
+        if self.unit is not None:
+            return self.unit
         ce = np.cos(self.elevation)
         return np.stack(
             [ce * np.cos(self.azimuth), -ce * np.sin(self.azimuth), np.sin(self.elevation)], 1
@@ -179,8 +183,14 @@ def _frame_phase(frame_index: int) -> float:
     return float(np.mod(frame_index * 0.6180339887498949, 1.0))
 
 
+def _frozen(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.flags.writeable = False
+
+
 @functools.lru_cache(maxsize=4)
-def _vlp16_base(period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _vlp16_base(period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Firing times, elevations, rings and the unit directions of a frame at azimuth phase 0."""
     n_seq = round(period / VLP16_SEQUENCE_PERIOD_S)
     el = np.deg2rad(np.asarray(VLP16_FIRING_ORDER_DEG))
     time = (
@@ -188,24 +198,35 @@ def _vlp16_base(period: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         + np.arange(16)[None, :] * VLP16_LASER_PERIOD_S
     ).ravel()
     ring = np.tile(((np.asarray(VLP16_FIRING_ORDER_DEG) + 15.0) / 2.0).astype(np.int16), n_seq)
-    return time, np.tile(el, n_seq), ring
+    elevation = np.tile(el, n_seq)
+    unit = Pattern(2 * np.pi * time / period, elevation, time, ring).directions()
+    _frozen(time, elevation, ring, unit)
+    return time, elevation, ring, unit
 
 
 def _vlp16(frame_index: int, period: float) -> Pattern:
-    time, el, ring = _vlp16_base(period)
+    time, el, ring, unit = _vlp16_base(period)
     step = 2 * np.pi * VLP16_SEQUENCE_PERIOD_S / period
-    az = 2 * np.pi * time / period + step * _frame_phase(frame_index)
-    return Pattern(np.mod(az, 2 * np.pi), el, time, ring)
+    phase = step * _frame_phase(frame_index)
+    # the cached phase-0 directions turned clockwise (seen from above) by the phase
+    c, s = np.cos(phase), np.sin(phase)
+    turned = unit @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    az = np.mod(2 * np.pi * time / period + phase, 2 * np.pi)
+    return Pattern(az, el, time, ring, unit=turned)
 
 
+@functools.lru_cache(maxsize=4)
 def _os1_16(period: float) -> Pattern:
+    """The OS1-16 frame (the same rays every frame; arrays read-only)."""
     el = np.deg2rad(np.asarray(OS1_16_ELEVATIONS_DEG))
     col = np.repeat(np.arange(OS1_COLUMNS), el.size)
     az = 2 * np.pi * col / OS1_COLUMNS
     ring = np.tile(np.arange(el.size, dtype=np.int16), OS1_COLUMNS)
-    return Pattern(
-        az, np.tile(el, OS1_COLUMNS), col * period / OS1_COLUMNS, ring, OS1_BEAM_ORIGIN_M
-    )
+    elevation = np.tile(el, OS1_COLUMNS)
+    time = col * period / OS1_COLUMNS
+    unit = Pattern(az, elevation, time, ring).directions()
+    _frozen(az, elevation, time, ring, unit)
+    return Pattern(az, elevation, time, ring, OS1_BEAM_ORIGIN_M, unit=unit)
 
 
 @functools.lru_cache(maxsize=1)

@@ -73,8 +73,15 @@ class Trajectory:
     def pose(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Interpolated (xyz (N, 3), rpy (N, 3)) at times ``t`` (clamped to the run)."""
         t = np.asarray(t, dtype=np.float64)
-        xyz = np.stack([np.interp(t, self.time, self.xyz[:, k]) for k in range(3)], -1)
-        rpy = np.stack([np.interp(t, self.time, self.rpy[:, k]) for k in range(3)], -1)
+        if t.size == 0:
+            return np.zeros((*t.shape, 3)), np.zeros((*t.shape, 3))
+        # interpolate within the samples that bracket ``t`` (a frame spans a few of them)
+        lo = max(int(np.searchsorted(self.time, t.min(), side="right")) - 1, 0)
+        hi = int(np.searchsorted(self.time, t.max(), side="left")) + 1
+        window = slice(lo, hi)
+        time = self.time[window]
+        xyz = np.stack([np.interp(t, time, self.xyz[window, k]) for k in range(3)], -1)
+        rpy = np.stack([np.interp(t, time, self.rpy[window, k]) for k in range(3)], -1)
         return xyz, rpy
 
 
