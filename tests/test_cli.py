@@ -25,8 +25,8 @@ def test_info_prints_versions_and_devices(runner: CliRunner) -> None:
 @pytest.mark.parametrize(
     ("command", "capability"),
     [
-        ("train", "backbone training"),
-        ("evaluate", "retrieval evaluation"),
+        ("reproduce", "the paper's experiments"),
+        ("map", "map bundles"),
         ("localize", "on-line localisation"),
     ],
 )

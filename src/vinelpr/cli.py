@@ -261,6 +261,135 @@ def fuse(
     )
 
 
+@main.command()
+@config_option
+@set_option
+@click.option("--resume", is_flag=True, help="Continue runs/<run.name>/ from its last.pt.")
+@_friendly_errors
+def train(config_path: Path | None, overrides: tuple[str, ...], resume: bool) -> None:
+    """Train a place-recognition backbone into runs/<run.name>/.
+
+    Several processes: torchrun --nproc_per_node N -m vinelpr train --config ...
+    """
+    from vinelpr.config import load_config
+    from vinelpr.training import TrainingRunConfig, run_training
+
+    config = load_config(config_path, overrides, schema=TrainingRunConfig)
+    run_training(config, resume=resume, echo=click.echo)
+
+
+data_option = click.option(
+    "--data",
+    "data_root",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Dataset folder (default: the run's data.root).",
+)
+sensor_option = click.option(
+    "--sensor", default=None, help="Sensor to use (default: the run's selection.sensor)."
+)
+device_option = click.option("--device", default="cpu", show_default=True)
+
+
+@main.command()
+@click.argument("run", metavar="RUN_OR_CHECKPOINT", type=click.Path(path_type=Path))
+@data_option
+@sensor_option
+@click.option(
+    "--protocol",
+    type=click.Choice(["tempo_vine", "zones"]),
+    default="tempo_vine",
+    show_default=True,
+)
+@click.option(
+    "--rerank",
+    "rerank_head",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Re-rank the top 25 with this head (from `vinelpr rerank train`).",
+)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None)
+@device_option
+@_friendly_errors
+def evaluate(
+    run: Path,
+    data_root: Path | None,
+    sensor: str | None,
+    protocol: str,
+    rerank_head: Path | None,
+    out: Path | None,
+    device: str,
+) -> None:
+    """Evaluate a trained run: Recall@N and Recall@1%, per-query CSV, curves and maps."""
+    from vinelpr.experiments.evaluate import evaluate_run
+
+    evaluate_run(
+        run,
+        data_root=data_root,
+        sensor=sensor,
+        protocol=protocol,
+        rerank_head=rerank_head,
+        out_dir=out,
+        device=device,
+        echo=click.echo,
+    )
+
+
+@main.group()
+def rerank() -> None:
+    """The learned re-ranking head."""
+
+
+@rerank.command("train")
+@click.argument("run", metavar="RUN_OR_CHECKPOINT", type=click.Path(path_type=Path))
+@data_option
+@sensor_option
+@click.option(
+    "--inputs",
+    default="q,d",
+    show_default=True,
+    help="Head inputs: q,d plus optionally q*d and/or q-d.",
+)
+@click.option("--k", type=int, default=25, show_default=True, help="Candidates per query.")
+@click.option("--epochs", type=int, default=25, show_default=True)
+@click.option("--batch-size", type=int, default=1024, show_default=True)
+@click.option("--lr", type=float, default=1e-3, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None)
+@device_option
+@_friendly_errors
+def rerank_train(
+    run: Path,
+    data_root: Path | None,
+    sensor: str | None,
+    inputs: str,
+    k: int,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+    out: Path | None,
+    device: str,
+) -> None:
+    """Train a re-ranking head on the run's training scans and save it beside the run."""
+    from vinelpr.experiments.evaluate import train_run_rerank_head
+
+    train_run_rerank_head(
+        run,
+        data_root=data_root,
+        sensor=sensor,
+        inputs=_split_list(inputs) or ["q", "d"],
+        k=k,
+        epochs=epochs,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        out=out,
+        device=device,
+        echo=click.echo,
+    )
+
+
 cache_dir_option = click.option(
     "--dir",
     "cache_dir",
@@ -317,9 +446,6 @@ def _register_unavailable(name: str, capability: str, help_text: str) -> None:
 
 
 for _name, _capability, _help in (
-    ("train", "backbone training", "Train a place-recognition backbone."),
-    ("evaluate", "retrieval evaluation", "Evaluate a trained model (Recall@1, Recall@1%)."),
-    ("rerank", "the learned re-ranking head", "Train or apply the re-ranking head."),
     ("reproduce", "the paper's experiments", "Reproduce a table or figure of the paper."),
     ("map", "map bundles", "Build or inspect a localisation map bundle."),
     ("localize", "on-line localisation", "Localise scans against a map bundle."),

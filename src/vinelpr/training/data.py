@@ -1,0 +1,216 @@
+"""The scans a run trains and validates on, and their clouds, cached across epochs.
+
+:func:`prepare_data` reads the dataset named by ``data.root``, keeps the selected
+sensor and training split (``selection``), samples a scan every
+``data.resample_distance`` metres, holds validation zones out (``validation``) and
+computes the GPS positives / negatives of the remaining training scans.
+
+:class:`CloudStore` turns scan files into what the loop needs: the cleaned, normalised
+cloud (before augmentation and quantisation, for training) and the exact model input
+:func:`vinelpr.preprocess.backbone.preprocess_cloud` gives (for validation). Both are
+cached on disk per preprocessing configuration with :class:`CloudCache`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vinelpr.datasets import Manifest, TrainingPairs, load_dataset, resample_by_distance
+from vinelpr.datasets.loader import detect_layout
+from vinelpr.datasets.manifest import SEQUENCE_COLUMNS
+from vinelpr.datasets.neighbours import training_pairs
+from vinelpr.datasets.splits import default_zone_centres, tempo_vine_train, zone_mask, zone_split
+from vinelpr.errors import ConfigError, DatasetError, VinelprError
+from vinelpr.preprocess.backbone import (
+    ModelInput,
+    ModelInputConfig,
+    normalize_cloud,
+    preprocess_cloud,
+    quantize_normalized,
+    sample_fixed_size,
+)
+from vinelpr.preprocess.cache import CloudCache, default_cache_dir
+from vinelpr.preprocess.clean import clean_cloud
+from vinelpr.training.config import TrainingRunConfig
+
+__all__ = ["CloudStore", "TrainingData", "input_from_normalized", "prepare_data"]
+
+Reader = Callable[[str], np.ndarray]
+
+
+def _default_reader(path: str) -> np.ndarray:
+    from vinelpr.io import read_cloud
+
+    return read_cloud(path)
+
+
+def normalized_cloud(points: np.ndarray, config: ModelInputConfig) -> np.ndarray:
+    """Clean and normalise a metric cloud (x, y, z, plus intensity when it is used)."""
+    cleaned, _ = clean_cloud(
+        points, min_range=config.min_range, max_range=config.cloud.max_range, name="cloud"
+    )
+    columns = 4 if config.cloud.use_intensity and cleaned.shape[1] > 3 else 3
+    normalized = normalize_cloud(cleaned[:, :columns], config.cloud.max_range, config.cloud.scale)
+    return normalized.astype(np.float32)
+
+
+def input_from_normalized(
+    points: np.ndarray, config: ModelInputConfig, rng: np.random.Generator | None = None
+) -> ModelInput:
+    """The model input of an (augmented) normalised cloud: quantised voxels, or a
+    fixed-size point sample drawn with ``rng``."""
+    if config.kind == "sparse":
+        coords, feats = quantize_normalized(
+            points, config.cloud.quantization, config.cloud.use_intensity
+        )
+        return ModelInput("sparse", coords=coords, feats=feats)
+    if config.kind == "points":
+        seed = int(rng.integers(2**32)) if rng is not None else 0
+        sampled = sample_fixed_size(points[:, :3], config.num_points, seed)
+        return ModelInput("points", points=sampled.astype(np.float32))
+    raise ConfigError(f"models with input kind {config.kind!r} are not trained")
+
+
+class CloudStore:
+    """Scan files -> normalised clouds and model inputs, cached on disk when ``cache_root``
+    is given (one cache folder per preprocessing configuration)."""
+
+    def __init__(
+        self,
+        paths: Sequence[str],
+        config: ModelInputConfig,
+        cache_root: Path | None = None,
+        reader: Reader | None = None,
+    ) -> None:
+        self.paths = [str(p) for p in paths]
+        self.config = config
+        self.reader = reader or _default_reader
+        settings = config.model_dump(mode="json")
+        self._normalized_cache = (
+            CloudCache(cache_root, settings, namespace="train_normalized") if cache_root else None
+        )
+        self._input_cache = (
+            CloudCache(cache_root, settings, namespace="model_input") if cache_root else None
+        )
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def _compute(
+        self, index: int, make: Callable[[np.ndarray], dict[str, np.ndarray]]
+    ) -> Callable[[], dict[str, np.ndarray]]:
+        """Read scan ``index`` and turn it into arrays; errors name the file."""
+        path = self.paths[index]
+
+        def compute() -> dict[str, np.ndarray]:
+            try:
+                return make(self.reader(path))
+            except VinelprError as exc:
+                raise DatasetError(f"{path}: {exc}") from exc
+
+        return compute
+
+    def normalized(self, index: int) -> np.ndarray:
+        """The cleaned, normalised cloud of scan ``index`` (float32 (N, 3 or 4))."""
+        compute = self._compute(index, lambda p: {"points": normalized_cloud(p, self.config)})
+        if self._normalized_cache is None:
+            return compute()["points"]
+        return self._normalized_cache.get_or_compute(self.paths[index], compute)["points"]
+
+    def model_input(self, index: int) -> ModelInput:
+        """Exactly :func:`preprocess_cloud` of scan ``index`` (no augmentation)."""
+        compute = self._compute(index, lambda p: preprocess_cloud(p, self.config).arrays())
+        if self._input_cache is None:
+            arrays = compute()
+        else:
+            arrays = self._input_cache.get_or_compute(self.paths[index], compute)
+        return ModelInput.from_arrays(self.config.kind, arrays)
+
+
+@dataclass(frozen=True)
+class TrainingData:
+    """Training scans with their GPS pairs, and the held-out validation scans."""
+
+    train: Manifest
+    pairs: TrainingPairs
+    validation: Manifest | None
+    validation_centres: np.ndarray | None
+    notes: list[str] = field(default_factory=list)
+
+
+def _load(config: TrainingRunConfig) -> Manifest:
+    root = config.data.root
+    if root is None:
+        raise ConfigError("data.root: the dataset to train on is required")
+    layout = config.data.layout
+    detected = detect_layout(root) if layout == "auto" else layout.replace("-", "_")
+    options = {} if detected == "manifest" else {"max_gap": config.data.gps_max_gap_s}
+    return load_dataset(root, layout=detected, warn=False, **options)
+
+
+def _select(manifest: Manifest, config: TrainingRunConfig) -> Manifest:
+    sel = config.selection
+    sensors = manifest.unique("sensor").tolist()
+    chosen = manifest.where(sensor=sel.sensor)
+    if not len(chosen):
+        raise ConfigError(
+            f"selection.sensor: no scans of sensor {sel.sensor!r} in {config.data.root}; "
+            f"sensors there: {sensors} (make a fused one with `vinelpr fuse`)"
+        )
+    if sel.split == "tempo_vine":
+        chosen = tempo_vine_train(chosen, runs=sel.runs)
+    elif sel.split == "zones":
+        centres = None if sel.test_zone_centres is None else np.array(sel.test_zone_centres)
+        chosen = zone_split(
+            chosen, centres, radius=sel.test_zone_radius, num_zones=sel.test_zones
+        ).train
+    for column, values in (("site", sel.sites), ("stage", sel.stages), ("campaign", sel.campaigns)):
+        if values is not None:
+            chosen = chosen.where(**{column: list(values)})
+    if not len(chosen):
+        raise ConfigError(
+            f"selection: no {sel.sensor} scans left after the {sel.split} split and the "
+            f"run/site/stage/campaign selection"
+        )
+    return chosen
+
+
+def prepare_data(config: TrainingRunConfig) -> TrainingData:
+    """Select, resample and split the scans of ``config.data.root`` for training."""
+    manifest = _select(_load(config), config)
+    manifest = resample_by_distance(manifest, config.data.resample_distance)
+    notes = [f"{len(manifest)} {config.selection.sensor} scans selected"]
+    validation = centres = None
+    if config.validation.enabled:
+        val = config.validation
+        centres = default_zone_centres(manifest, num_zones=val.zones, radius=val.zone_radius)
+        inside = zone_mask(manifest.positions(), centres, val.zone_radius)
+        validation, manifest = manifest.select(inside), manifest.select(~inside)
+        sequences = len(validation.group_ids(SEQUENCE_COLUMNS)[1])
+        if sequences < 2:
+            raise ConfigError(
+                f"validation: the {len(centres)} zone(s) of {val.zone_radius} m hold scans of "
+                f"{sequences} sequence(s); validation needs two (other runs or campaigns), "
+                f"or set validation.enabled=false"
+            )
+        notes.append(
+            f"validation: {len(validation)} scans in {len(centres)} zone(s) of "
+            f"{val.zone_radius:g} m, {sequences} sequences"
+        )
+    if not len(manifest):
+        raise ConfigError("no training scans left outside the validation zones")
+    pairs = training_pairs(manifest, config.data.positive_radius, config.data.negative_radius)
+    with_positive = sum(1 for p in pairs.positives if len(p))
+    notes.append(f"training: {len(manifest)} scans, {with_positive} with a positive")
+    return TrainingData(manifest, pairs, validation, centres, notes)
+
+
+def cache_root(config: TrainingRunConfig) -> Path | None:
+    """The preprocessing cache folder of a run, or None when caching is off."""
+    if not config.train.use_cache:
+        return None
+    return config.train.cache_dir or default_cache_dir()
