@@ -72,13 +72,13 @@ def straightforward_fusion(
 
 
 def load_pairs(root: str, count: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    from vinelpr.datasets import load_dataset
-    from vinelpr.datasets.calibration import read_calibration
+    from vinelpr.datasets import load_dataset, read_calibration_yaml
     from vinelpr.fusion import pair_by_timestamp
+    from vinelpr.fusion.dataset import relative_extrinsic
     from vinelpr.io import read_cloud
 
-    manifest = load_dataset(root)
-    extrinsics = read_calibration(root)
+    manifest = load_dataset(root, warn=False)
+    extrinsic = relative_extrinsic(read_calibration_yaml(root))
     livox, velodyne = manifest.where(sensor="livox"), manifest.where(sensor="velodyne")
     pairing = pair_by_timestamp(livox.timestamp, velodyne.timestamp)
     pairs = []
@@ -87,7 +87,7 @@ def load_pairs(root: str, count: int) -> list[tuple[np.ndarray, np.ndarray, np.n
             (
                 read_cloud(livox.path[i]),
                 read_cloud(velodyne.path[j]),
-                np.linalg.inv(extrinsics["livox"]) @ extrinsics["velodyne"],
+                extrinsic,
             )
         )
     return pairs
@@ -120,8 +120,10 @@ def main() -> None:
     baseline = time_per_pair(straightforward_fusion, pairs, args.repeats)
     fused = fuse_livox_velodyne(*pairs[0])
     print(f"scan pairs: {len(pairs)} ({'dataset ' + args.data if args.data else 'synthetic'})")
-    print(f"mean points in: livox {np.mean([s[0] for s in sizes]):.0f}, "
-          f"velodyne {np.mean([s[1] for s in sizes]):.0f}; fused out: {len(fused)}")
+    print(
+        f"mean points in: livox {np.mean([s[0] for s in sizes]):.0f}, "
+        f"velodyne {np.mean([s[1] for s in sizes]):.0f}; fused out: {len(fused)}"
+    )
     print(f"{'implementation':<28}{'ms / pair':>12}{'ratio':>10}")
     print(f"{'straightforward (np.unique)':<28}{baseline:>12.2f}{1.0:>10.2f}")
     print(f"{'vinelpr.fusion':<28}{ours:>12.2f}{baseline / ours:>10.2f}")

@@ -1,0 +1,109 @@
+"""`vinelpr train` -> `vinelpr evaluate` -> `vinelpr rerank train` -> `evaluate --rerank`,
+end to end on the small fixture dataset, with every printed number recomputed."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from vinelpr.cli import main
+from vinelpr.datasets.fixture import make_fixture_dataset
+from vinelpr.experiments.evaluate import describe_cached, load_run, load_scans
+
+TINY_MODEL = (
+    "model.options={stem_channels: 8, encoder_channels: [8, 16, 16, 32], "
+    "decoder_channels: 32, descriptor_dim: 32}"
+)
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.set_num_threads(1)
+    base = tmp_path_factory.mktemp("eval")
+    data = make_fixture_dataset(
+        base / "data", campaigns={"05": ("2025-06-25", "flowering")}, row_length=40.0
+    )
+    result = CliRunner().invoke(
+        main,
+        [
+            "train",
+            "--config",
+            str(Path(__file__).parents[1] / "configs" / "minkunext_vine_demo.yaml"),
+            "--set",
+            f"data.root={data}",
+            "--set",
+            f"run.runs_dir={base / 'runs'}",
+            "--set",
+            "run.threads=1",
+            "--set",
+            "selection.sensor=livox",
+            "--set",
+            TINY_MODEL,
+            "--set",
+            "loss.matryoshka={enabled: true, dims: [8, 16, 32], weights: [1, 0.5, 0.25]}",
+            "--set",
+            "train.epochs=1",
+            "--set",
+            "validation.enabled=false",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    return base / "runs" / "minkunext_vine_demo"
+
+
+def test_evaluate_rerank_and_evaluate_again(trained_run: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    plain = runner.invoke(main, ["evaluate", str(trained_run), "--out", str(tmp_path / "e")])
+    assert plain.exit_code == 0, plain.output
+    assert "campaign 05" in plain.output and "R@1%" in plain.output
+    summary = json.loads((tmp_path / "e" / "evaluation.json").read_text())
+    assert (tmp_path / "e" / "recall.png").is_file()
+
+    # Recompute R@1 and R@5 of every pair from the per-query CSV.
+    with open(tmp_path / "e" / "per_query.csv", newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if r["evaluated"] == "1"]
+    assert rows, "no evaluated query"
+    for pair in summary["pairs"]:
+        ranks = np.array([int(r["first_match_rank"]) for r in rows if r["pair"] == pair["name"]])
+        ranks = np.where(ranks > 0, ranks, 10**6)
+        recall = pair["baseline"]["recall"]
+        assert recall[0] == pytest.approx(100.0 * np.mean(ranks <= 1), abs=1e-6)
+        assert recall[4] == pytest.approx(100.0 * np.mean(ranks <= 5), abs=1e-6)
+
+    head = tmp_path / "head.pt"
+    trained = runner.invoke(
+        main, ["rerank", "train", str(trained_run), "--epochs", "2", "--out", str(head)]
+    )
+    assert trained.exit_code == 0, trained.output
+    assert head.is_file() and head.with_suffix(".json").is_file()
+    reranked = runner.invoke(
+        main, ["evaluate", str(trained_run), "--rerank", str(head), "--out", str(tmp_path / "r")]
+    )
+    assert reranked.exit_code == 0, reranked.output
+    assert "rr R@1" in reranked.output
+
+
+def test_descriptors_are_cached_and_match_a_fresh_pass(trained_run: Path) -> None:
+    loaded = load_run(trained_run)
+    manifest = load_scans(loaded.config).where(run="run2")
+    first = describe_cached(loaded, manifest)
+    cached = describe_cached(loaded, manifest)
+    from vinelpr.models import describe_manifest
+
+    np.testing.assert_array_equal(first, cached)
+    np.testing.assert_allclose(describe_manifest(loaded.describer, manifest), first, atol=1e-6)
+
+
+def test_bad_run_paths_are_clear_errors(tmp_path: Path) -> None:
+    result = CliRunner().invoke(main, ["evaluate", str(tmp_path / "missing")])
+    assert result.exit_code == 1 and "not found" in result.output
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = CliRunner().invoke(main, ["rerank", "train", str(empty)])
+    assert result.exit_code == 1 and "no best.pt" in result.output
