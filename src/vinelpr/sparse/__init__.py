@@ -1,1 +1,46 @@
-"""vinelpr.sparse."""
+"""vinelpr.sparse: sparse 3-D convolution in pure PyTorch (MinkowskiEngine semantics).
+
+Coordinates are (batch, x, y, z) integer voxel indices; at tensor stride ``s`` they are
+multiples of ``s``. Layers share a per-batch coordinate manager that caches every
+coordinate set and kernel map, so a forward pass builds each map once. Only standard
+torch operations are used (sort, searchsorted, index_select, index_add_, mm), so the same
+code runs on CPU and CUDA.
+
+Results are reproducible bit for bit on a given device and thread count: no scatter of a
+convolution writes a row twice within one operation, so nothing depends on scheduling or
+atomics. Global pooling sums with ``index_add_``; on CUDA, enable
+``torch.use_deterministic_algorithms(True)`` to make it reproducible as well.
+"""
+
+from __future__ import annotations
+
+from vinelpr.sparse.conv import Conv3d, ConvTranspose3d
+from vinelpr.sparse.errors import SparseTensorError
+from vinelpr.sparse.kernel_map import KernelMap, ParentMap, kernel_offsets
+from vinelpr.sparse.nn import GELU, BatchNorm, Dropout, LayerNorm, ReLU
+from vinelpr.sparse.ops import cat
+from vinelpr.sparse.pooling import GeM, global_avg_pool, global_max_pool
+from vinelpr.sparse.quantize import collate, sparse_quantize
+from vinelpr.sparse.tensor import CoordinateManager, SparseTensor
+
+__all__ = [
+    "GELU",
+    "BatchNorm",
+    "Conv3d",
+    "ConvTranspose3d",
+    "CoordinateManager",
+    "Dropout",
+    "GeM",
+    "KernelMap",
+    "LayerNorm",
+    "ParentMap",
+    "ReLU",
+    "SparseTensor",
+    "SparseTensorError",
+    "cat",
+    "collate",
+    "global_avg_pool",
+    "global_max_pool",
+    "kernel_offsets",
+    "sparse_quantize",
+]

@@ -1,0 +1,489 @@
+"""Speed of vinelpr.sparse against spconv (CPU) and a straightforward reference.
+
+Everything is measured in one run, on vineyard-like voxel sets (undulating ground plus
+canopy walls every 2.5 m, quantised at 0.6, 0.3 and 0.15 m and cropped to the N voxels
+nearest the sensor): kernel-map build, forward (inference, no autograd) and forward +
+backward (input and weight gradients; weight only for the 1-channel input layer, whose
+features are constant ones) of single submanifold layers. The implementations are timed
+round-robin within every round, so they see the same machine load, and medians over the
+rounds are reported. Ours runs at 1 and 2 threads; spconv is correct only at 1 thread
+(its CPU scatter races with more, so its 2-thread figures are marked with the error
+measured in this run); the reference is the obvious implementation (every offset
+searched with searchsorted, autograd through index_select -> mm -> index_add_). Last, a
+network of MinkUNeXt-VINE's shape on a 10k-voxel cloud, kernel maps built inside.
+
+    python benchmarks/bench_sparse.py            # full table (several minutes)
+    python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from vinelpr.sparse import (
+    GELU,
+    BatchNorm,
+    Conv3d,
+    ConvTranspose3d,
+    GeM,
+    LayerNorm,
+    ReLU,
+    SparseTensor,
+    cat,
+    kernel_offsets,
+    sparse_quantize,
+)
+
+SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
+LAYERS = [(32, 32, 3), (32, 128, 3), (128, 32, 3), (1, 32, 5)]
+NETWORK_VOXELS = 10_000
+NETWORK_TARGETS_MS = (30.0, 90.0)  # forward, forward + backward at 2 threads
+
+
+# --------------------------------------------------------------------------- data
+
+
+def vineyard_points(seed: int = 0, radius: float = 30.0) -> np.ndarray:
+    """A trellis vineyard: undulating ground, canopy walls every 2.5 m, trunks and posts."""
+    rng = np.random.default_rng(seed)
+    n_ground = int(400 * math.pi * radius**2)
+    r = radius * np.sqrt(rng.random(n_ground))
+    a = rng.random(n_ground) * 2 * math.pi
+    gx, gy = r * np.cos(a), r * np.sin(a)
+    gz = 0.3 * np.sin(gx / 15) + 0.2 * np.cos(gy / 11) + rng.normal(0, 0.03, n_ground)
+    parts = [np.stack([gx, gy, gz], 1)]
+    for row_y in np.arange(-radius, radius, 2.5) + 0.7:
+        half = math.sqrt(max(radius**2 - row_y**2, 0.0))
+        if half < 1:
+            continue
+        n = int(1500 * 2 * half)
+        x = rng.uniform(-half, half, n)
+        z = rng.uniform(0.6, 2.0, n)
+        density = 0.5 + 0.5 * np.sin(x * 1.7 + row_y) * np.cos(z * 3.0)
+        keep = rng.random(n) < 0.35 + 0.65 * density  # leafy gaps
+        y = row_y + np.clip(rng.normal(0, 0.15, n), -0.3, 0.3)
+        parts.append(np.stack([x[keep], y[keep], z[keep] + 0.2], 1))
+        trunks = np.arange(-half, half, 1.0)
+        tz = rng.uniform(0, 0.8, (trunks.size, 20))
+        parts.append(
+            np.stack([np.repeat(trunks, 20), np.full(trunks.size * 20, row_y), tz.ravel()], 1)
+        )
+        posts = np.arange(-half, half, 5.0)
+        pz = rng.uniform(0, 2.3, (posts.size, 60))
+        parts.append(
+            np.stack([np.repeat(posts, 60), np.full(posts.size * 60, row_y), pz.ravel()], 1)
+        )
+    return np.concatenate(parts).astype(np.float32)
+
+
+def vineyard_coords(n: int, voxel: float, points: np.ndarray) -> Tensor:
+    """The ``n`` voxels (batch 0) nearest to the sensor of the quantised vineyard."""
+    vox, _ = sparse_quantize(points, voxel)
+    centre = (vox[:, :2].astype(np.float64) + 0.5) * voxel
+    order = np.argsort(np.hypot(centre[:, 0], centre[:, 1]), kind="stable")
+    if vox.shape[0] < n:
+        raise SystemExit(f"only {vox.shape[0]} voxels at {voxel} m, {n} asked")
+    keep = np.sort(order[:n])
+    coords = np.concatenate([np.zeros((n, 1), np.int32), vox[keep]], 1)
+    return torch.from_numpy(coords)
+
+
+# --------------------------------------------------------------------------- timing
+
+
+@dataclass
+class Impl:
+    """One implementation of one layer: callables for each measured phase."""
+
+    name: str
+    threads: int
+    phases: dict[str, Callable[[], object]]
+    note: str = ""
+
+
+PHASES = ("map", "fwd", "fwdbwd")
+
+
+def interleaved(impls: list[Impl], phases: tuple[str, ...], repeats: int) -> dict[str, dict]:
+    """Median ms of every (impl, phase), the impls timed round-robin within each round so
+    that they see the same machine load."""
+    out: dict[str, dict[str, float]] = {i.name: {} for i in impls}
+    for phase in phases:
+        runners = [i for i in impls if phase in i.phases]
+        for impl in runners:  # warm-up
+            torch.set_num_threads(impl.threads)
+            impl.phases[phase]()
+        samples: dict[str, list[float]] = {i.name: [] for i in runners}
+        for r in range(repeats):
+            order = runners[r % len(runners) :] + runners[: r % len(runners)]
+            for impl in order:
+                torch.set_num_threads(impl.threads)
+                t0 = time.perf_counter()
+                impl.phases[phase]()
+                samples[impl.name].append(time.perf_counter() - t0)
+        for name, values in samples.items():
+            out[name][phase] = 1e3 * statistics.median(values)
+    return out
+
+
+# --------------------------------------------------------------------------- ours
+
+
+def ours_impl(coords: Tensor, layer: tuple[int, int, int], weight: Tensor, threads: int) -> Impl:
+    c_in, c_out, k = layer
+    conv = Conv3d(c_in, c_out, k)
+    with torch.no_grad():
+        conv.weight.copy_(weight)
+    feats = torch.randn(coords.shape[0], c_in, generator=torch.Generator().manual_seed(1))
+
+    def build() -> None:
+        SparseTensor(coords, feats).manager.kernel_map(1, 1, k)
+
+    x = SparseTensor(coords, feats)
+    x.manager.kernel_map(1, 1, k)
+
+    def forward() -> None:
+        with torch.no_grad():
+            conv(x)
+
+    xg = x.replace(feats.clone().requires_grad_(c_in > 1))
+
+    def forward_backward() -> None:
+        conv.weight.grad = None
+        conv(xg).feats.sum().backward()
+
+    return Impl(
+        f"ours-{threads}t", threads, {"map": build, "fwd": forward, "fwdbwd": forward_backward}
+    )
+
+
+def ours_output(coords: Tensor, feats: Tensor, weight: Tensor, k: int) -> Tensor:
+    conv = Conv3d(weight.shape[1], weight.shape[2], k)
+    with torch.no_grad():
+        conv.weight.copy_(weight)
+        return conv(SparseTensor(coords, feats)).feats
+
+
+# --------------------------------------------------------------------------- reference
+
+
+class ReferenceConv:
+    """The straightforward implementation: every offset searched with sort + searchsorted,
+    then autograd through index_select -> mm -> index_add per offset."""
+
+    def __init__(self, coords: Tensor, k: int) -> None:
+        c = coords.long()
+        lo = c[:, 1:].min(0).values - k
+        ext = c[:, 1:].max(0).values - lo + k + 1
+        ex, ey, ez = (int(v) for v in ext)
+        keys = ((c[:, 0] * ex + c[:, 1] - lo[0]) * ey + c[:, 2] - lo[1]) * ez + c[:, 3] - lo[2]
+        sorted_keys, perm = torch.sort(keys)
+        self.pairs = []
+        for o in kernel_offsets(k).tolist():
+            q = keys + (o[0] * ey + o[1]) * ez + o[2]
+            pos = torch.searchsorted(sorted_keys, q).clamp_(max=keys.numel() - 1)
+            hit = sorted_keys[pos] == q
+            self.pairs.append((perm[pos[hit]], hit.nonzero().squeeze(1)))
+        self.n = keys.numel()
+
+    def __call__(self, x: Tensor, weight: Tensor) -> Tensor:
+        out = x.new_zeros((self.n, weight.shape[2]))
+        for w, (i, o) in zip(weight, self.pairs, strict=True):
+            out.index_add_(0, o, x.index_select(0, i) @ w)
+        return out
+
+
+def reference_impl(
+    coords: Tensor, layer: tuple[int, int, int], weight: Tensor, threads: int
+) -> Impl:
+    c_in, _, k = layer
+    feats = torch.randn(coords.shape[0], c_in, generator=torch.Generator().manual_seed(1))
+    conv = ReferenceConv(coords, k)
+
+    def forward() -> None:
+        with torch.no_grad():
+            conv(feats, weight)
+
+    wg = weight.clone().requires_grad_(True)
+    fg = feats.clone().requires_grad_(c_in > 1)
+
+    def forward_backward() -> None:
+        wg.grad = None
+        conv(fg, wg).sum().backward()
+
+    phases = {"map": lambda: ReferenceConv(coords, k), "fwd": forward, "fwdbwd": forward_backward}
+    return Impl(f"reference-{threads}t", threads, phases)
+
+
+# --------------------------------------------------------------------------- spconv
+
+
+def load_spconv():
+    """spconv.pytorch with its CUDA stream lookup patched for a CPU-only torch, or None."""
+    try:
+        import spconv.pytorch as sp
+        import spconv.pytorch.ops as sp_ops
+    except Exception as err:  # not installed, or its native build does not load
+        return None, f"{type(err).__name__}: {err}"
+    if not torch.cuda.is_available():
+        sp_ops.get_current_stream = lambda: 0  # only here, for this benchmark
+    return sp, ""
+
+
+class SpconvLayer:
+    """A spconv SubMConv3d with our weight, its indices cached after the first call."""
+
+    def __init__(self, sp, coords: Tensor, layer: tuple[int, int, int], weight: Tensor) -> None:
+        c_in, c_out, k = layer
+        self.sp, self.k = sp, k
+        idx = coords.clone()
+        idx[:, 1:] -= idx[:, 1:].min(0).values
+        self.indices = idx.int().contiguous()
+        self.shape = [int(v) + 1 for v in idx[:, 1:].max(0).values]
+        self.conv = sp.SubMConv3d(c_in, c_out, k, bias=False, indice_key="bench")
+        with torch.no_grad():  # spconv weight layout (C_out, kx, ky, kz, C_in)
+            self.conv.weight.copy_(weight.reshape(k, k, k, c_in, c_out).permute(4, 0, 1, 2, 3))
+        self._cached = None
+
+    def build_map(self) -> None:
+        import spconv.pytorch.ops as sp_ops
+        from spconv.core import ConvAlgo
+
+        k = self.k
+        sp_ops.get_indice_pairs(
+            self.indices, 1, self.shape, ConvAlgo.Native, [k] * 3, [1] * 3, [k // 2] * 3,
+            [1] * 3, [0] * 3, True, False,
+        )  # fmt: skip
+
+    def forward(self, feats: Tensor) -> Tensor:
+        indice_dict = None if self._cached is None else self._cached.indice_dict
+        x = self.sp.SparseConvTensor(feats, self.indices, self.shape, 1, indice_dict=indice_dict)
+        y = self.conv(x)
+        if self._cached is None:
+            self._cached = y
+        return y.features
+
+
+def spconv_impl(
+    sp, coords: Tensor, layer: tuple[int, int, int], weight: Tensor, threads: int
+) -> Impl:
+    c_in, _, k = layer
+    feats = torch.randn(coords.shape[0], c_in, generator=torch.Generator().manual_seed(1))
+    layer_sp = SpconvLayer(sp, coords, layer, weight)
+    torch.set_num_threads(threads)
+    ours = ours_output(coords, feats, weight, k)
+    scale = float(ours.abs().max().clamp(min=1e-12))
+    with torch.no_grad():
+        err = max(float((layer_sp.forward(feats) - ours).abs().max()) / scale for _ in range(3))
+
+    def forward() -> None:
+        with torch.no_grad():
+            layer_sp.forward(feats)
+
+    fg = feats.clone().requires_grad_(c_in > 1)
+
+    def forward_backward() -> None:
+        layer_sp.conv.weight.grad = None
+        layer_sp.forward(fg).sum().backward()
+
+    note = "ok" if err < 1e-4 else f"INCORRECT (max rel. error {err:.1e})"
+    phases = {"map": layer_sp.build_map, "fwd": forward, "fwdbwd": forward_backward}
+    return Impl(f"spconv-{threads}t", threads, phases, note)
+
+
+# --------------------------------------------------------------------------- network
+
+
+class MinkNeXtBlock(nn.Module):
+    """1x1 in->p, LN, GELU; k3 p->4p, LN, GELU; k3 4p->p, LN; + residual; GELU."""
+
+    def __init__(self, c_in: int, p: int) -> None:
+        super().__init__()
+        self.body = nn.Sequential(
+            Conv3d(c_in, p, 1), LayerNorm(p), GELU(),
+            Conv3d(p, 4 * p, 3), LayerNorm(4 * p), GELU(),
+            Conv3d(4 * p, p, 3), LayerNorm(p),
+        )  # fmt: skip
+        self.shortcut = None if c_in == p else nn.Sequential(Conv3d(c_in, p, 1), BatchNorm(p))
+        self.act = GELU()
+
+    def forward(self, x: SparseTensor) -> SparseTensor:
+        out = self.body(x)
+        res = x if self.shortcut is None else self.shortcut(x)
+        return self.act(out.replace(out.feats + res.feats))
+
+
+def _down(c_in: int, c_out: int, block_out: int) -> nn.Sequential:
+    return nn.Sequential(
+        Conv3d(c_in, c_out, 2, stride=2), BatchNorm(c_out), ReLU(), MinkNeXtBlock(c_out, block_out)
+    )
+
+
+class MinkUNeXtVineShape(nn.Module):
+    """A network of MinkUNeXt-VINE's shape (METHOD.md section 3), 192-d GeM output."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv0 = nn.Sequential(Conv3d(1, 32, 5), BatchNorm(32), ReLU())
+        self.down1 = _down(32, 32, 32)
+        self.down2 = _down(32, 32, 64)
+        self.down3 = _down(64, 64, 128)
+        self.down4 = _down(128, 128, 256)
+        self.up4 = ConvTranspose3d(256, 192, 2, stride=2)
+        self.up4_post = nn.Sequential(BatchNorm(192), ReLU())
+        self.block5 = MinkNeXtBlock(320, 192)
+        self.up5 = ConvTranspose3d(192, 192, 2, stride=2)
+        self.pool = GeM()
+
+    def forward(self, x: SparseTensor) -> Tensor:
+        x = self.conv0(x)
+        x = self.down1(x)
+        x = self.down2(x)
+        d3 = self.down3(x)
+        x = self.down4(d3)
+        x = self.up4_post(self.up4(x, d3))
+        x = self.block5(cat(x, d3))
+        return self.pool(self.up5(x))
+
+
+def network_impls(coords: Tensor) -> list[Impl]:
+    torch.manual_seed(0)
+    net = MinkUNeXtVineShape()
+    ones = torch.ones(coords.shape[0], 1)
+
+    def forward() -> None:
+        net.eval()
+        with torch.no_grad():
+            net(SparseTensor(coords, ones))
+
+    def forward_backward() -> None:
+        net.train()
+        net.zero_grad(set_to_none=True)
+        net(SparseTensor(coords, ones)).sum().backward()
+
+    phases = {"fwd": forward, "fwdbwd": forward_backward}
+    return [Impl(f"ours-{t}t", t, phases) for t in (1, 2)]
+
+
+# --------------------------------------------------------------------------- main
+
+
+def _row(n: int, layer: tuple[int, int, int], impl: Impl, t: dict[str, float]) -> str:
+    name = f"{layer[0]}->{layer[1]} k{layer[2]}"
+    cells = " ".join(f"{t[p]:9.2f}" if p in t else f"{'-':>9}" for p in PHASES)
+    return f"{n:>6} {name:>13} {impl.name:>13} {cells}  {impl.note}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=9, help="rounds per measurement")
+    parser.add_argument(
+        "--repeats-large", type=int, default=5, help="rounds per measurement at 80k voxels"
+    )
+    parser.add_argument("--quick", action="store_true", help="3 rounds, sizes up to 20k")
+    parser.add_argument("--no-reference", action="store_true", help="skip the reference")
+    parser.add_argument("--no-spconv-2t", action="store_true", help="skip spconv at 2 threads")
+    args = parser.parse_args(argv)
+    repeats = 3 if args.quick else args.repeats
+    sizes = {n: v for n, v in SIZES.items() if not (args.quick and n > 20_000)}
+    threads_before = torch.get_num_threads()
+    print(
+        f"torch {torch.__version__}, {os.cpu_count()} CPUs, load average "
+        f"{', '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min); "
+        f"medians of {repeats} interleaved rounds ({args.repeats_large} at 80k); times in ms"
+    )
+    sp, why = load_spconv()
+    if sp is None:
+        print(f"spconv not available ({why}); install the 'bench' extra to compare with it")
+    points = vineyard_points()
+    rows: list[tuple[int, tuple[int, int, int], list[Impl], dict[str, dict[str, float]]]] = []
+    for n, voxel in sizes.items():
+        coords = vineyard_coords(n, voxel, points)
+        for layer in LAYERS:
+            c_in, c_out, k = layer
+            gen = torch.Generator().manual_seed(0)
+            weight = torch.randn(k**3, c_in, c_out, generator=gen) / math.sqrt(c_in * k**3)
+            impls = [ours_impl(coords, layer, weight, t) for t in (1, 2)]
+            if sp is not None:
+                impls.append(spconv_impl(sp, coords, layer, weight, 1))
+                if not args.no_spconv_2t:
+                    impls.append(spconv_impl(sp, coords, layer, weight, 2))
+            if not args.no_reference:
+                impls.append(reference_impl(coords, layer, weight, 2))
+            rounds = repeats if n < 80_000 or args.quick else args.repeats_large
+            rows.append((n, layer, impls, interleaved(impls, PHASES, rounds)))
+            print(f"  measured N={n} {c_in}->{c_out} k{k}", file=sys.stderr, flush=True)
+
+    print()
+    header = f"{'N':>6} {'layer':>13} {'impl':>13} {'map':>9} {'fwd':>9} {'fwd+bwd':>9}  note"
+    print(header)
+    print("-" * len(header))
+    for n, layer, impls, times in rows:
+        for impl in impls:
+            print(_row(n, layer, impl, times[impl.name]))
+    if sp is not None:
+        print(
+            "\nSpeed-up of ours over spconv at 1 thread (its only correct configuration), "
+            "same run; targets: 2 threads >= 1.30x, 1 thread >= 1.00x (fwd and fwd+bwd)"
+        )
+        print(
+            f"{'N':>6} {'layer':>13} {'fwd 2t':>8} {'f+b 2t':>8} {'fwd 1t':>8} {'f+b 1t':>8}"
+            f" {'map 1t':>8} {'ref/ours f+b 2t':>16}"
+        )
+        worst = [math.inf] * 4
+        for n, layer, _, t in rows:
+            s1, o1, o2 = t["spconv-1t"], t["ours-1t"], t["ours-2t"]
+            vals = [
+                s1["fwd"] / o2["fwd"],
+                s1["fwdbwd"] / o2["fwdbwd"],
+                s1["fwd"] / o1["fwd"],
+                s1["fwdbwd"] / o1["fwdbwd"],
+            ]
+            worst = [min(w, v) for w, v in zip(worst, vals, strict=True)]
+            ref = t.get("reference-2t")
+            ref_ratio = f"{ref['fwdbwd'] / o2['fwdbwd']:.2f}x" if ref else "-"
+            name = f"{layer[0]}->{layer[1]} k{layer[2]}"
+            print(
+                f"{n:>6} {name:>13} "
+                + " ".join(f"{v:7.2f}x" for v in vals)
+                + f" {s1['map'] / o1['map']:7.2f}x {ref_ratio:>16}"
+            )
+        met = worst[0] >= 1.3 and worst[1] >= 1.3 and worst[2] >= 1.0 and worst[3] >= 1.0
+        print(f"{'worst':>20} " + " ".join(f"{w:7.2f}x" for w in worst), end="")
+        print(f"  -> targets {'met' if met else 'NOT met'}")
+
+    net_coords = vineyard_coords(NETWORK_VOXELS, 0.6, points)
+    impls = network_impls(net_coords)
+    net = interleaved(impls, ("fwd", "fwdbwd"), repeats)
+    n_params = sum(p.numel() for p in MinkUNeXtVineShape().parameters())
+    print(
+        f"\nMinkUNeXt-VINE-shaped network ({n_params:,} parameters) on {NETWORK_VOXELS} voxels "
+        "(0.6 m), kernel maps built inside every call; forward in eval mode without autograd, "
+        "forward+backward in train mode:"
+    )
+    for impl in impls:
+        t = net[impl.name]
+        print(f"  {impl.threads} thread(s): forward {t['fwd']:6.1f} ms, "
+              f"forward+backward {t['fwdbwd']:6.1f} ms")  # fmt: skip
+    fwd2, fb2 = net["ours-2t"]["fwd"], net["ours-2t"]["fwdbwd"]
+    met = fwd2 <= NETWORK_TARGETS_MS[0] and fb2 <= NETWORK_TARGETS_MS[1]
+    print(f"  targets at 2 threads: forward <= {NETWORK_TARGETS_MS[0]:.0f} ms, forward+backward "
+          f"<= {NETWORK_TARGETS_MS[1]:.0f} ms -> {'met' if met else 'NOT met'}")  # fmt: skip
+    print(f"load average at the end: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    torch.set_num_threads(threads_before)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

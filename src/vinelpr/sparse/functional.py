@@ -1,0 +1,452 @@
+"""Sparse convolution arithmetic as autograd functions over kernel maps.
+
+A convolution over a :class:`KernelMap` splits its kernel offsets in two groups, chosen
+separately for the forward and the backward pass (a *plan*):
+
+- gathered offsets (im2col): for a block of output rows, the neighbours at those offsets
+  are gathered into one (rows, |S| * C_in) matrix (missing neighbours read a zero row)
+  and multiplied in a single product. No scatter and large products, at the price of
+  computing on missing neighbours: best for dense offsets and a narrow gathered side.
+- the other offsets, per offset: gather the paired input rows -> matrix product ->
+  ``index_add_`` into the outputs. Exact work, one scatter per offset; the passes run
+  block by block over the outputs (block-major) so the rows they touch stay in cache.
+
+The backward pass mirrors this: output gradients are gathered per input row for the
+gathered offsets, which yields the input and the weight gradient from one matrix; when
+only the weight gradient is wanted and C_in < C_out, the forward columns are gathered
+again instead. The centre of a submanifold map is always a plain dense product.
+
+Kernel == stride maps (k2 s2) use parent *slots*: every fine voxel owns one slot of its
+parent's (K * C_in) row, so the convolution is a copy and a single product.
+
+Weights are (K, C_in, C_out). The backward passes are hand-written and memory-lean: only
+the input features and the weight are saved. Every scatter writes each row at most once
+per call, so results do not depend on thread scheduling or on atomics (CUDA included).
+Scratch buffers are allocated once per call and reused block by block.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+from torch.autograd import Function
+from torch.autograd.function import once_differentiable
+
+from vinelpr.sparse.kernel_map import KernelMap, ParentMap
+
+#: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
+#: with more threads the blocks grow, so each parallel operation has enough work).
+BLOCK_BYTES = 1 << 21
+#: Fewest rows per block.
+MIN_BLOCK_ROWS = 128
+#: Most voxels per block (per CPU thread) in the per-offset passes.
+PAIR_BLOCK_MAX_ROWS = 4096
+
+Plan = tuple[int, ...]
+
+
+def _parallelism(device: torch.device) -> int:
+    """How many times larger blocks get: the CPU thread count (8 on accelerators)."""
+    return torch.get_num_threads() if device.type == "cpu" else 8
+
+
+def _block_rows(row_bytes: int, n: int, device: torch.device) -> int:
+    rows = BLOCK_BYTES * _parallelism(device) // max(row_bytes, 1)
+    return max(1, min(n, max(MIN_BLOCK_ROWS, rows)))
+
+
+def _padded(x: Tensor) -> Tensor:
+    """x with one zero row appended (the target of missing neighbours)."""
+    return torch.cat([x, x.new_zeros((1, x.shape[1]))], 0)
+
+
+def _gather(src: Tensor, index: Tensor, out: Tensor) -> Tensor:
+    """``src[index]`` written into ``out`` (a flat gather when rows hold one value)."""
+    if src.shape[1] == 1:
+        torch.index_select(src.view(-1), 0, index, out=out.view(-1))
+        return out
+    return torch.index_select(src, 0, index, out=out)
+
+
+class _Sides:
+    """Index views of a kernel map used forwards (A -> B) or transposed (B -> A)."""
+
+    def __init__(self, kmap: KernelMap, transposed: bool) -> None:
+        self.kmap = kmap
+        self.transposed = transposed
+        self.n_in, self.n_out = (kmap.n_b, kmap.n_a) if transposed else (kmap.n_a, kmap.n_b)
+        self.in_side, self.out_side = ("b", "a") if transposed else ("a", "b")
+
+    def pair(self, k: int) -> tuple[Tensor, Tensor] | None:
+        """(in_idx, out_idx) of offset k, None when empty or the identity."""
+        p = self.kmap.pairs(k)
+        if p is None:
+            return None
+        return (p[1], p[0]) if self.transposed else p
+
+    def offsets(self) -> list[int]:
+        """Offsets with at least one pair, the identity excluded."""
+        ident = self.kmap.identity_offset
+        return [k for k, c in enumerate(self.kmap.counts) if c and k != ident]
+
+
+def _weights(weight: Tensor, plan: Plan) -> Tensor:
+    """The weights of the planned offsets, (|S|, C_in, C_out), a view when contiguous."""
+    if plan == tuple(range(plan[0], plan[0] + len(plan))):
+        return weight[plan[0] : plan[0] + len(plan)]
+    return weight.index_select(0, torch.tensor(plan, device=weight.device))
+
+
+# --------------------------------------------------------------------------- pairs
+
+
+def _pair_slices(sides: _Sides, offsets: list[int], block_side: str, rows: int) -> tuple[list, int]:
+    """(offset, in_idx, out_idx) slices of at most ``rows`` pairs, and the longest slice.
+
+    Block-major when the map allows it: all offsets of one block of ``rows`` consecutive
+    ``block_side`` voxels before the next block, so the rows they touch stay in cache.
+    """
+    splits = sides.kmap.blocks(block_side, rows)
+    slices = []
+    if splits is None:
+        for k in offsets:
+            i, o = sides.pair(k)
+            for s in range(0, i.numel(), rows):
+                slices.append((k, i[s : s + rows], o[s : s + rows]))
+    else:
+        for j in range(len(splits[0]) - 1):
+            for k in offsets:
+                lo, hi = splits[k][j], splits[k][j + 1]
+                if lo < hi:
+                    i, o = sides.pair(k)
+                    slices.append((k, i[lo:hi], o[lo:hi]))
+    longest = max((sl[1].numel() for sl in slices), default=0)
+    return slices, longest
+
+
+def _pair_rows(channels: int, x: Tensor) -> int:
+    """Voxels per block in the per-offset passes (their input rows fit in the caches)."""
+    scale = _parallelism(x.device)
+    rows = BLOCK_BYTES * scale // (4 * channels * x.element_size())
+    return max(MIN_BLOCK_ROWS, min(PAIR_BLOCK_MAX_ROWS * scale, rows))
+
+
+def _pairs_forward(
+    out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
+) -> None:
+    _, c_in, c_out = weight.shape
+    rows = _pair_rows(c_in, x)
+    slices, longest = _pair_slices(sides, offsets, sides.out_side, rows)
+    gbuf = x.new_empty((longest, c_in))
+    ybuf = x.new_empty((longest, c_out))
+    for k, i, o in slices:
+        n = i.numel()
+        g = _gather(x, i, gbuf[:n])
+        out.index_add_(0, o, torch.mm(g, weight[k], out=ybuf[:n]))
+
+
+def _pairs_backward(
+    gx: Tensor | None,
+    gw: Tensor | None,
+    done: list[bool],
+    x: Tensor,
+    weight: Tensor,
+    grad: Tensor,
+    sides: _Sides,
+    offsets: list[int],
+) -> None:
+    _, c_in, c_out = weight.shape
+    rows = _pair_rows(c_out, x)
+    slices, longest = _pair_slices(sides, offsets, sides.in_side, rows)
+    gobuf = x.new_empty((longest, c_out))
+    xbuf = x.new_empty((longest, c_in))
+    ybuf = x.new_empty((longest, c_in))
+    for k, i, o in slices:
+        n = i.numel()
+        go = _gather(grad, o, gobuf[:n])
+        if gx is not None:
+            gx.index_add_(0, i, torch.mm(go, weight[k].t(), out=ybuf[:n]))
+        if gw is not None:
+            xi = _gather(x, i, xbuf[:n])
+            if done[k]:
+                gw[k].addmm_(xi.t(), go)
+            else:
+                torch.mm(xi.t(), go, out=gw[k])
+                done[k] = True
+
+
+# --------------------------------------------------------------------------- gathered
+
+
+def _with_centre(sides: _Sides, plan: Plan) -> Plan:
+    """Every offset when the plan gathers all but the centre (the full table, no copy)."""
+    kv = sides.kmap.kernel_volume
+    ident = sides.kmap.identity_offset
+    if ident is not None and len(plan) == kv - 1:
+        return tuple(range(kv))
+    return plan
+
+
+def _rest(sides: _Sides, plan: Plan) -> list[int]:
+    """The offsets with pairs that a plan leaves to the per-offset pass."""
+    if len(plan) == sides.kmap.kernel_volume:
+        return []
+    return [k for k in sides.offsets() if k not in plan]
+
+
+def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan: Plan) -> None:
+    m = len(plan)
+    _, c_in, c_out = weight.shape
+    table = sides.kmap.columns(sides.out_side, plan).reshape(-1)
+    w = _weights(weight, plan).reshape(m * c_in, c_out)
+    xp = _padded(x)
+    n_out = sides.n_out
+    rows = _block_rows(m * c_in * x.element_size(), n_out, x.device)
+    buf = x.new_empty((rows * m, c_in))
+    for s in range(0, n_out, rows):
+        e = min(n_out, s + rows)
+        cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
+        out[s:e].addmm_(cols.view(e - s, m * c_in), w)
+
+
+def _gather_weight_grad_from_columns(
+    gw: Tensor, x: Tensor, grad: Tensor, sides: _Sides, plan: Plan
+) -> None:
+    """gw[plan] = columns^T @ grad, the forward columns gathered again block by block."""
+    m = len(plan)
+    _, c_in, c_out = gw.shape
+    table = sides.kmap.columns(sides.out_side, plan).reshape(-1)
+    xp = _padded(x)
+    n_out = sides.n_out
+    acc = x.new_zeros((m * c_in, c_out))
+    rows = _block_rows(m * c_in * x.element_size(), n_out, x.device)
+    buf = x.new_empty((rows * m, c_in))
+    for s in range(0, n_out, rows):
+        e = min(n_out, s + rows)
+        cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
+        acc.addmm_(cols.view(e - s, m * c_in).t(), grad[s:e])
+    gw[list(plan)] = acc.view(m, c_in, c_out)
+
+
+def _gather_backward(
+    gx: Tensor | None,
+    gw: Tensor | None,
+    x: Tensor,
+    weight: Tensor,
+    grad: Tensor,
+    sides: _Sides,
+    plan: Plan,
+) -> None:
+    """Gradients of the planned offsets from output gradients gathered per input row."""
+    m = len(plan)
+    _, c_in, c_out = weight.shape
+    table = sides.kmap.columns(sides.in_side, plan).reshape(-1)
+    gp = _padded(grad)
+    n_in = sides.n_in
+    rows = _block_rows(m * c_out * x.element_size(), n_in, x.device)
+    buf = x.new_empty((rows * m, c_out))
+    if n_in <= rows:  # one block: per-offset products, no reshuffled copy of the weight
+        g = _gather(gp, table, buf[: n_in * m]).view(n_in, m, c_out)
+        for j, k in enumerate(plan):
+            if gx is not None:
+                gx.addmm_(g[:, j], weight[k].t())
+            if gw is not None:
+                torch.mm(x.t(), g[:, j], out=gw[k])
+        return
+    w_t = _weights(weight, plan).transpose(1, 2).reshape(m * c_out, c_in)  # block j: W^T
+    acc = x.new_zeros((c_in, m * c_out)) if gw is not None else None
+    for s in range(0, n_in, rows):
+        e = min(n_in, s + rows)
+        g = _gather(gp, table[s * m : e * m], buf[: (e - s) * m]).view(e - s, m * c_out)
+        if gx is not None:
+            gx[s:e].addmm_(g, w_t)
+        if acc is not None:
+            acc.addmm_(x[s:e].t(), g)
+    if gw is not None and acc is not None:
+        gw[list(plan)] = acc.view(c_in, m, c_out).permute(1, 0, 2)
+
+
+# --------------------------------------------------------------------------- function
+
+
+class SparseConv(Function):
+    """Convolution over a :class:`KernelMap` with separate forward and backward plans."""
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        x: Tensor,
+        weight: Tensor,
+        kmap: KernelMap,
+        transposed: bool,
+        forward_plan: Plan,
+        backward_plan: Plan,
+    ) -> Tensor:
+        sides = _Sides(kmap, transposed)
+        if x.shape[0] != sides.n_in:
+            raise ValueError(f"expected {sides.n_in} input rows, got {x.shape[0]}")
+        x = x.contiguous()
+        weight = weight.contiguous()
+        ident = kmap.identity_offset
+        plan = _with_centre(sides, forward_plan)
+        if ident is not None and ident not in plan:
+            out = torch.mm(x, weight[ident])
+        else:
+            out = x.new_zeros((sides.n_out, weight.shape[2]))
+        if plan:
+            _gather_forward(out, x, weight, sides, plan)
+        rest = _rest(sides, plan)
+        if rest:
+            _pairs_forward(out, x, weight, sides, rest)
+        ctx.save_for_backward(x, weight)
+        ctx.sides = sides
+        ctx.backward_plan = backward_plan
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
+        x, weight = ctx.saved_tensors
+        sides: _Sides = ctx.sides
+        plan = _with_centre(sides, ctx.backward_plan)
+        need_x, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        grad = grad.contiguous()
+        kv, c_in, c_out = weight.shape
+        ident = sides.kmap.identity_offset
+        centre = ident is not None and ident not in plan
+        gx = gw = None
+        done = [False] * kv
+        if need_x:
+            gx = torch.mm(grad, weight[ident].t()) if centre else x.new_zeros(x.shape)
+        if need_w:
+            gw = torch.empty_like(weight)
+            if centre:
+                torch.mm(x.t(), grad, out=gw[ident])
+                done[ident] = True
+        if plan and (need_x or need_w):
+            if need_w and not need_x and c_in < c_out:
+                _gather_weight_grad_from_columns(gw, x, grad, sides, plan)
+            else:
+                _gather_backward(gx, gw, x, weight, grad, sides, plan)
+            for k in plan:
+                done[k] = need_w
+        rest = _rest(sides, plan)
+        if rest and (need_x or need_w):
+            _pairs_backward(gx, gw, done, x, weight, grad, sides, rest)
+        if gw is not None:
+            for k in range(kv):
+                if not done[k]:
+                    gw[k].zero_()
+        return gx, gw, None, None, None, None
+
+
+def sparse_conv(
+    x: Tensor,
+    weight: Tensor,
+    kmap: KernelMap,
+    transposed: bool = False,
+    forward_plan: Sequence[int] | str = (),
+    backward_plan: Sequence[int] | str = (),
+) -> Tensor:
+    """Apply ``kmap`` (A -> B, or B -> A when ``transposed``) with weight (K, C_in, C_out).
+
+    A plan lists the offsets computed by gathering (the others go per offset); ``"gather"``
+    means every offset, ``"pairs"`` (or empty) none. Results do not depend on the plans.
+    """
+    kv, ident = kmap.kernel_volume, kmap.identity_offset
+    every = [k for k in range(kv) if k != ident]
+    plans = []
+    for plan in (forward_plan, backward_plan):
+        if plan == "gather":
+            plan = every
+        elif plan == "pairs":
+            plan = ()
+        elif isinstance(plan, str):
+            raise ValueError(f"plan must be 'gather', 'pairs' or a list of offsets, got {plan!r}")
+        plans.append(tuple(sorted({k for k in plan if 0 <= k < kv and k != ident})))
+    return SparseConv.apply(x, weight, kmap, transposed, plans[0], plans[1])
+
+
+# --------------------------------------------------------------------------- slots
+
+
+def _slot_fill(x: Tensor, pmap: ParentMap) -> Tensor:
+    """(n_coarse * K, C) buffer with fine voxel features written to their slots."""
+    buf = x.new_zeros((pmap.n_coarse * pmap.kernel_volume, x.shape[1]))
+    src = x if pmap.fine_idx is None else x.index_select(0, pmap.fine_idx)
+    return buf.index_copy_(0, pmap.slot, src)
+
+
+def _slot_read(buf: Tensor, pmap: ParentMap) -> Tensor:
+    """Inverse of :func:`_slot_fill`: fine voxel rows from their slots (zeros without one)."""
+    rows = buf.index_select(0, pmap.slot)
+    if pmap.fine_idx is None:
+        return rows
+    out = buf.new_zeros((pmap.n_fine, buf.shape[1]))
+    return out.index_copy_(0, pmap.fine_idx, rows)
+
+
+class SlotConv(Function):
+    """Kernel == stride convolution (fine -> coarse) through parent slots."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, weight: Tensor, pmap: ParentMap) -> Tensor:
+        kv, c_in, c_out = weight.shape
+        buf = _slot_fill(x, pmap).view(pmap.n_coarse, kv * c_in)
+        ctx.save_for_backward(x, weight)
+        ctx.pmap = pmap
+        return torch.mm(buf, weight.reshape(kv * c_in, c_out))
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+        x, weight = ctx.saved_tensors
+        pmap: ParentMap = ctx.pmap
+        kv, c_in, c_out = weight.shape
+        grad = grad.contiguous()
+        gx = gw = None
+        if ctx.needs_input_grad[0]:
+            g_buf = torch.mm(grad, weight.reshape(kv * c_in, c_out).t())
+            gx = _slot_read(g_buf.view(-1, c_in), pmap)
+        if ctx.needs_input_grad[1]:
+            buf = _slot_fill(x, pmap).view(pmap.n_coarse, kv * c_in)
+            gw = torch.mm(buf.t(), grad).view(kv, c_in, c_out)
+        return gx, gw, None
+
+
+class SlotConvTranspose(Function):
+    """Kernel == stride transposed convolution (coarse -> fine) through parent slots."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, weight: Tensor, pmap: ParentMap) -> Tensor:
+        kv, c_in, c_out = weight.shape
+        w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
+        y = torch.mm(x.contiguous(), w).view(-1, c_out)  # (n_coarse * K, C_out)
+        ctx.save_for_backward(x, weight)
+        ctx.pmap = pmap
+        return _slot_read(y, pmap)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+        x, weight = ctx.saved_tensors
+        pmap: ParentMap = ctx.pmap
+        kv, c_in, c_out = weight.shape
+        g_buf = _slot_fill(grad.contiguous(), pmap).view(pmap.n_coarse, kv * c_out)
+        gx = gw = None
+        if ctx.needs_input_grad[0]:
+            w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
+            gx = torch.mm(g_buf, w.t())
+        if ctx.needs_input_grad[1]:
+            gw = torch.mm(x.t(), g_buf).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
+        return gx, gw, None
+
+
+def conv_slots(x: Tensor, weight: Tensor, pmap: ParentMap, transposed: bool = False) -> Tensor:
+    """Apply a kernel == stride map through parent slots."""
+    if transposed:
+        return SlotConvTranspose.apply(x, weight, pmap)
+    return SlotConv.apply(x, weight, pmap)

@@ -1,0 +1,561 @@
+"""Sparse convolutions against dense float64 references (F.conv3d / F.conv_transpose3d).
+
+A dense convolution over a grid that is zero outside the active voxels, read at the
+output voxels, is exactly what a sparse convolution with MinkowskiEngine semantics
+computes; so outputs and gradients must agree to rounding.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from vinelpr.sparse import (
+    BatchNorm,
+    Conv3d,
+    ConvTranspose3d,
+    ReLU,
+    SparseTensor,
+    SparseTensorError,
+    cat,
+    functional,
+    global_avg_pool,
+)
+from vinelpr.sparse.functional import conv_slots, sparse_conv
+from vinelpr.sparse.kernel_map import build_kernel_map, build_parent_map, kernel_offsets
+
+DT = torch.float64
+
+
+def random_coords(
+    seed: int, counts: tuple[int, ...], extent: int = 9, stride: int = 1, origin: int = -4
+) -> torch.Tensor:
+    """Unique random voxels per batch item, multiples of ``stride``, rows shuffled."""
+    gen = torch.Generator().manual_seed(seed)
+    parts = []
+    for b, n in enumerate(counts):
+        xyz = torch.unique(torch.randint(0, extent, (n, 3), generator=gen), dim=0)
+        xyz = (xyz + origin) * stride
+        parts.append(torch.cat([torch.full((xyz.shape[0], 1), b), xyz], 1))
+    coords = torch.cat(parts)
+    return coords[torch.randperm(coords.shape[0], generator=gen)].int()
+
+
+def expected_coarse(coords: torch.Tensor, coarse_stride: int) -> set[tuple[int, ...]]:
+    """floor(c / coarse_stride) * coarse_stride, as a set of rows (independent of the engine)."""
+    rows = set()
+    for b, x, y, z in coords.tolist():
+        rows.add((b, *(coarse_stride * (v // coarse_stride) for v in (x, y, z))))
+    return rows
+
+
+def _scatter_dense(coords: torch.Tensor, feats: torch.Tensor, lo, unit: int, size: int, nb: int):
+    idx = (coords[:, 1:].long() - lo) // unit
+    assert int(idx.min()) >= 0 and int(idx.max()) < size
+    dense = feats.new_zeros((nb, size, size, size, feats.shape[1]))
+    dense = dense.index_put((coords[:, 0].long(), idx[:, 0], idx[:, 1], idx[:, 2]), feats)
+    return dense.permute(0, 4, 1, 2, 3)
+
+
+def _read_dense(dense: torch.Tensor, coords: torch.Tensor, lo, unit: int) -> torch.Tensor:
+    idx = (coords[:, 1:].long() - lo) // unit
+    return dense.permute(0, 2, 3, 4, 1)[coords[:, 0].long(), idx[:, 0], idx[:, 1], idx[:, 2]]
+
+
+def _padding(k: int) -> int:
+    return k // 2 if k % 2 else 0
+
+
+def dense_conv(coords, feats, weight, k, t, s, out_coords):
+    """Reference of Conv3d(k, stride t) on input stride s, read at ``out_coords``."""
+    st = s * t
+    lo = torch.div(coords[:, 1:].long().min(0).values, st, rounding_mode="floor") * st - st * k
+    size = int(((coords[:, 1:].long() - lo) // s).max()) + 2 * k + t
+    nb = int(max(coords[:, 0].max(), out_coords[:, 0].max())) + 1
+    dense = _scatter_dense(coords, feats, lo, s, size, nb)
+    c_in, c_out = weight.shape[1], weight.shape[2]
+    w = weight.reshape(k, k, k, c_in, c_out).permute(4, 3, 0, 1, 2)
+    out = F.conv3d(dense, w, stride=t, padding=_padding(k))
+    return _read_dense(out, out_coords, lo, st)
+
+
+def dense_conv_transpose(coords, feats, weight, k, t, s_out, out_coords):
+    """Reference of ConvTranspose3d(k, stride t) from stride s_out * t onto ``out_coords``."""
+    big = s_out * t
+    both = torch.cat([coords[:, 1:], out_coords[:, 1:]]).long()
+    lo = torch.div(both.min(0).values, big, rounding_mode="floor") * big - big * k
+    size = int(((both - lo) // big).max()) + k + 3
+    nb = int(max(coords[:, 0].max(), out_coords[:, 0].max())) + 1
+    dense = _scatter_dense(coords, feats, lo, big, size, nb)
+    c_in, c_out = weight.shape[1], weight.shape[2]
+    w = weight.reshape(k, k, k, c_in, c_out).permute(3, 4, 0, 1, 2)
+    out = F.conv_transpose3d(dense, w, stride=t, padding=_padding(k))
+    return _read_dense(out, out_coords, lo, s_out)
+
+
+def check_against(sparse_fn, dense_fn, feats, weight, atol=1e-10):
+    """Compare outputs and the gradients of a random linear loss w.r.t. feats and weight.
+
+    ``sparse_fn(feats)`` runs the engine (whose parameter is ``weight``);
+    ``dense_fn(feats, weight)`` the dense reference.
+    """
+    feats = feats.clone().requires_grad_(True)
+    out = sparse_fn(feats)
+    ref = dense_fn(feats, weight)
+    assert out.shape == ref.shape
+    torch.testing.assert_close(out, ref, atol=atol, rtol=1e-9)
+    probe = torch.randn(out.shape, dtype=DT, generator=torch.Generator().manual_seed(7))
+    g_sparse = torch.autograd.grad((out * probe).sum(), (feats, weight))
+    g_dense = torch.autograd.grad((ref * probe).sum(), (feats, weight))
+    for a, b in zip(g_sparse, g_dense, strict=True):
+        torch.testing.assert_close(a, b, atol=atol, rtol=1e-9)
+
+
+def feats_for(n: int, c: int, seed: int) -> torch.Tensor:
+    return torch.randn(n, c, dtype=DT, generator=torch.Generator().manual_seed(seed))
+
+
+# --------------------------------------------------------------------------- convolutions
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 5])
+@pytest.mark.parametrize("s", [1, 2, 4])
+@pytest.mark.parametrize("algorithm", ["pairs", "im2col"])
+def test_stride_one_conv_matches_dense(k: int, s: int, algorithm: str) -> None:
+    coords = random_coords(10 * k + s, (120, 60, 90), stride=s)
+    x = SparseTensor(coords, feats_for(coords.shape[0], 3, k), stride=s)
+    conv = Conv3d(3, 4, k, algorithm=algorithm).double()
+
+    def sparse_fn(f):
+        y = conv(x.replace(f))
+        assert y.stride == s and y.manager is x.manager
+        assert torch.equal(y.coords, coords)
+        return y.feats
+
+    def dense_fn(f, w):
+        return dense_conv(coords, f, w, k, 1, s, coords)
+
+    check_against(sparse_fn, dense_fn, x.feats, conv.weight)
+
+
+@pytest.mark.parametrize("dense_limit", [0, 1 << 24])
+def test_searchsorted_and_dense_lookup_agree_with_dense(dense_limit: int) -> None:
+    coords = random_coords(3, (150, 100), extent=10, stride=2)
+    x = SparseTensor(coords, feats_for(coords.shape[0], 5, 1), stride=2, dense_limit=dense_limit)
+    conv = Conv3d(5, 6, 3).double()
+    check_against(
+        lambda f: conv(x.replace(f)).feats,
+        lambda f, w: dense_conv(coords, f, w, 3, 1, 2, coords),
+        x.feats,
+        conv.weight,
+    )
+
+
+@pytest.mark.parametrize(
+    ("k", "t", "algorithm"),
+    [
+        (2, 2, "slots"),
+        (2, 2, "pairs"),
+        (2, 2, "im2col"),
+        (3, 2, "pairs"),
+        (1, 2, "pairs"),
+        (2, 4, "pairs"),
+        (4, 4, "slots"),
+        (5, 2, "im2col"),
+    ],
+)
+@pytest.mark.parametrize("s", [1, 2])
+def test_strided_conv_matches_dense(k: int, t: int, algorithm: str, s: int) -> None:
+    coords = random_coords(k * 7 + t + s, (110, 70, 40), extent=10, stride=s)
+    x = SparseTensor(coords, feats_for(coords.shape[0], 3, t), stride=s)
+    conv = Conv3d(3, 4, k, stride=t, algorithm=algorithm).double()
+    y = conv(x)
+    assert y.stride == s * t
+    assert {tuple(r) for r in y.coords.tolist()} == expected_coarse(coords, s * t)
+    assert len(y) == len(expected_coarse(coords, s * t))
+    out_coords = y.coords
+    check_against(
+        lambda f: conv(x.replace(f)).feats,
+        lambda f, w: dense_conv(coords, f, w, k, t, s, out_coords),
+        x.feats,
+        conv.weight,
+    )
+
+
+@pytest.mark.parametrize(
+    ("k", "t", "algorithm"),
+    [(2, 2, "slots"), (2, 2, "pairs"), (2, 2, "im2col"), (3, 2, "pairs"), (4, 4, "auto")],
+)
+@pytest.mark.parametrize("s", [1, 2])
+def test_transposed_conv_onto_origin_matches_dense(k: int, t: int, algorithm: str, s: int) -> None:
+    fine = random_coords(k + 5 * t + s, (120, 50, 80), extent=10, stride=s)
+    x_fine = SparseTensor(fine, feats_for(fine.shape[0], 2, 0), stride=s)
+    coarse = Conv3d(2, 3, k, stride=t).double()(x_fine)
+    x = coarse.replace(feats_for(len(coarse), 3, 1))
+    up = ConvTranspose3d(3, 4, k, stride=t, algorithm=algorithm).double()
+    y = up(x)
+    assert y.stride == s and torch.equal(y.coords, fine)
+    check_against(
+        lambda f: up(x.replace(f)).feats,
+        lambda f, w: dense_conv_transpose(x.coords, f, w, k, t, s, fine),
+        x.feats,
+        up.weight,
+    )
+
+
+@pytest.mark.parametrize(("k", "t"), [(2, 2), (3, 2)])
+@pytest.mark.parametrize("shared", [True, False])
+def test_transposed_conv_onto_given_target_matches_dense(k: int, t: int, shared: bool) -> None:
+    """Onto an arbitrary fine set: voxels whose parent is missing receive zeros."""
+    fine = random_coords(11 + k, (100, 90), extent=10, stride=1)
+    x_fine = SparseTensor(fine, feats_for(fine.shape[0], 2, 0))
+    x = Conv3d(2, 3, k, stride=t).double()(x_fine)
+    x = x.replace(feats_for(len(x), 3, 2))
+    target_coords = random_coords(99, (140, 120), extent=12, stride=1, origin=-6)
+    if shared:
+        target = SparseTensor.from_manager(
+            feats_for(fine.shape[0], 1, 3), x.manager, 1
+        )  # the manager's own stride-1 set
+        target_coords = fine
+    else:
+        target = SparseTensor(target_coords, feats_for(target_coords.shape[0], 1, 3))
+    up = ConvTranspose3d(3, 4, k, stride=t).double()
+    y = up(x, target)
+    assert torch.equal(y.coords, target_coords) and y.manager is target.manager
+    check_against(
+        lambda f: up(x.replace(f), target).feats,
+        lambda f, w: dense_conv_transpose(x.coords, f, w, k, t, 1, target_coords),
+        x.feats,
+        up.weight,
+    )
+    if not shared:  # some target voxels have no parent in x: their output is exactly 0
+        parents = {(b, *(2 * (v // 2) for v in r)) for b, *r in target_coords.tolist()}
+        assert len(parents - {tuple(r) for r in x.coords.tolist()}) > 0
+
+
+def test_bias_is_added_per_channel() -> None:
+    coords = random_coords(1, (40,))
+    x = SparseTensor(coords, feats_for(coords.shape[0], 2, 0))
+    conv = Conv3d(2, 3, 3, bias=True).double()
+    ref = dense_conv(coords, x.feats, conv.weight, 3, 1, 1, coords) + conv.bias
+    torch.testing.assert_close(conv(x).feats, ref)
+
+
+# --------------------------------------------------------------------------- autograd
+
+
+def _tiny(seed: int = 0, stride: int = 1) -> torch.Tensor:
+    return random_coords(seed, (14, 9), extent=4, stride=stride, origin=-2)
+
+
+# forward and backward plans: all per offset, all gathered, the two mixed, and subsets
+MODE_PAIRS = [
+    ("pairs", "pairs"),
+    ("gather", "gather"),
+    ("pairs", "gather"),
+    ("gather", "pairs"),
+    ((1, 4, 5, 7, 10, 20), (0, 2, 3, 6, 22)),
+]
+
+
+@pytest.mark.parametrize("modes", MODE_PAIRS)
+@pytest.mark.parametrize(
+    ("k", "same", "transposed"), [(3, True, False), (2, False, True), (3, False, True)]
+)
+def test_gradcheck_stride_one(modes, k: int, same: bool, transposed: bool) -> None:
+    coords = _tiny()
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(k), same=same)
+    feats = feats_for(coords.shape[0], 2, 1).requires_grad_(True)
+    weight = feats_for(k**3 * 2, 3, 2).view(k**3, 2, 3).requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda f, w: sparse_conv(f, w, kmap, transposed, *modes), (feats, weight)
+    )
+
+
+@pytest.mark.parametrize("modes", MODE_PAIRS)
+@pytest.mark.parametrize("transposed", [False, True])
+def test_gradcheck_strided_maps(modes, transposed: bool) -> None:
+    coords = _tiny(1)
+    pmap, coarse = build_parent_map(coords, 1, 2)
+    n_in = coarse.shape[0] if transposed else coords.shape[0]
+    feats = feats_for(n_in, 2, 1).requires_grad_(True)
+    weight = feats_for(16, 3, 2).view(8, 2, 3).requires_grad_(True)
+    args = (feats, weight)
+    kmap = pmap.kernel_map()
+    assert torch.autograd.gradcheck(lambda f, w: sparse_conv(f, w, kmap, transposed, *modes), args)
+    k3 = build_kernel_map(coords, coarse, 1, kernel_offsets(3))
+    feats3 = feats_for(n_in, 2, 4).requires_grad_(True)
+    weight3 = feats_for(54, 3, 5).view(27, 2, 3).requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda f, w: sparse_conv(f, w, k3, transposed, *modes), (feats3, weight3)
+    )
+
+
+@pytest.mark.parametrize("transposed", [False, True])
+def test_gradcheck_slots(transposed: bool) -> None:
+    coords = _tiny(1)
+    pmap, coarse = build_parent_map(coords, 1, 2)
+    n_in = coarse.shape[0] if transposed else coords.shape[0]
+    feats = feats_for(n_in, 2, 1).requires_grad_(True)
+    weight = feats_for(16, 3, 2).view(8, 2, 3).requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda f, w: conv_slots(f, w, pmap, transposed), (feats, weight)
+    )
+
+
+@pytest.mark.parametrize("modes", MODE_PAIRS)
+@pytest.mark.parametrize(("c_in", "c_out"), [(1, 3), (3, 2)])
+def test_single_gradients_match_dense(modes, c_in: int, c_out: int) -> None:
+    """Input gradient alone and weight gradient alone (each skips work for the other)."""
+    coords = random_coords(2, (40, 30), extent=6, origin=-3)
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    feats = feats_for(coords.shape[0], c_in, 0)
+    weight = feats_for(27 * c_in, c_out, 1).view(27, c_in, c_out)
+    probe = feats_for(coords.shape[0], c_out, 2)
+    for wanted in ("x", "w"):
+        f = feats.clone().requires_grad_(wanted == "x")
+        w = weight.clone().requires_grad_(wanted == "w")
+        leaf = f if wanted == "x" else w
+        (g,) = torch.autograd.grad((sparse_conv(f, w, kmap, False, *modes) * probe).sum(), leaf)
+        ref = dense_conv(coords, f, w, 3, 1, 1, coords)
+        (g_ref,) = torch.autograd.grad((ref * probe).sum(), leaf)
+        torch.testing.assert_close(g, g_ref)
+
+
+@pytest.mark.parametrize(
+    ("modes", "c_in", "c_out"),
+    [(MODE_PAIRS[0], 3, 2), (MODE_PAIRS[1], 1, 3), (MODE_PAIRS[4], 2, 5), (MODE_PAIRS[4], 3, 2)],
+)
+def test_blocked_arithmetic_matches_dense(monkeypatch, modes, c_in: int, c_out: int) -> None:
+    """Tiny blocks: every block boundary and scratch-buffer reuse path is taken."""
+    monkeypatch.setattr(functional, "BLOCK_BYTES", 64)
+    monkeypatch.setattr(functional, "MIN_BLOCK_ROWS", 5)
+    shuffled = random_coords(21, (45, 30), extent=6, origin=-3)
+    ordered = torch.unique(shuffled, dim=0)  # rows sorted: the block-major path
+    for coords, k, same in itertools.product((shuffled, ordered), (3, 2), (True, False)):
+        if same and k % 2 == 0:
+            continue
+        kmap = build_kernel_map(coords, coords, 1, kernel_offsets(k), same=same)
+        weight = feats_for(k**3 * c_in, c_out, 1).view(k**3, c_in, c_out).requires_grad_(True)
+        check_against(
+            lambda f, kmap=kmap, weight=weight: sparse_conv(f, weight, kmap, False, *modes),
+            lambda f, w, k=k, coords=coords: dense_conv(coords, f, w, k, 1, 1, coords),
+            feats_for(coords.shape[0], c_in, 0),
+            weight,
+        )
+    fine = ordered
+    coarse = Conv3d(1, 1, 3, stride=2)(SparseTensor(fine, torch.ones(fine.shape[0], 1))).coords
+    kmap = build_kernel_map(fine, coarse, 1, kernel_offsets(3))
+    weight = feats_for(27 * c_in, c_out, 1).view(27, c_in, c_out).requires_grad_(True)
+    check_against(
+        lambda f: sparse_conv(f, weight, kmap, True, *modes),
+        lambda f, w: dense_conv_transpose(coarse, f, w, 3, 2, 1, fine),
+        feats_for(coarse.shape[0], c_in, 0),
+        weight,
+    )
+
+
+@pytest.mark.parametrize("algorithm", ["auto", "pairs", "im2col"])
+def test_backward_saves_only_the_input_and_the_weight(algorithm: str) -> None:
+    coords = random_coords(22, (120, 80), extent=8)
+    x = SparseTensor(coords, feats_for(coords.shape[0], 8, 0).requires_grad_(True))
+    conv = Conv3d(8, 16, 3, algorithm=algorithm).double()
+    x.manager.kernel_map(1, 1, 3)  # the map is cached state, not a saved activation
+    saved: list[int] = []
+
+    def pack(t: torch.Tensor) -> torch.Tensor:
+        saved.append(t.numel())
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        y = conv(x)
+    assert sum(saved) == x.feats.numel() + conv.weight.numel()
+    y.feats.sum().backward()
+    assert x.feats.grad is not None and conv.weight.grad is not None
+
+
+# --------------------------------------------------------------------------- properties
+
+
+class _SmallNet(torch.nn.Module):
+    """Encoder-decoder exercising every map type: k5, k3, k2 s2, k3 s2, transposed, cat."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv0 = Conv3d(1, 4, 5)
+        self.down1 = Conv3d(4, 6, 2, stride=2)
+        self.block1 = Conv3d(6, 6, 3)
+        self.down2 = Conv3d(6, 8, 3, stride=2)
+        self.up2 = ConvTranspose3d(8, 6, 3, stride=2)
+        self.up1 = ConvTranspose3d(12, 5, 2, stride=2)
+        self.relu = ReLU()
+
+    def forward(self, x: SparseTensor) -> tuple[SparseTensor, torch.Tensor]:
+        x0 = self.relu(self.conv0(x))
+        x1 = self.relu(self.block1(self.down1(x0)))
+        x2 = self.relu(self.down2(x1))
+        y1 = cat(self.up2(x2), x1)
+        y0 = self.up1(y1)
+        return y0, global_avg_pool(y0)
+
+
+def _rows(t: SparseTensor) -> dict[tuple[int, ...], torch.Tensor]:
+    return {tuple(c): f for c, f in zip(t.coords.tolist(), t.feats, strict=True)}
+
+
+def test_batch_item_alone_equals_item_in_batch() -> None:
+    torch.manual_seed(0)
+    net = _SmallNet().double()
+    coords = random_coords(5, (150, 110, 130), extent=12, origin=-6)
+    x = SparseTensor(coords, torch.ones(coords.shape[0], 1, dtype=DT))
+    y, pooled = net(x)
+    for b in range(3):
+        own = coords[coords[:, 0] == b].clone()
+        own[:, 0] = 0
+        y_b, pooled_b = net(SparseTensor(own, torch.ones(own.shape[0], 1, dtype=DT)))
+        torch.testing.assert_close(pooled_b[0], pooled[b])
+        in_batch = {(0, *k[1:]): v for k, v in _rows(y).items() if k[0] == b}
+        alone = _rows(y_b)
+        assert in_batch.keys() == alone.keys()
+        for key, value in alone.items():
+            torch.testing.assert_close(value, in_batch[key])
+
+
+def test_translation_by_multiples_of_the_stride_is_equivariant() -> None:
+    torch.manual_seed(1)
+    net = _SmallNet().double()
+    coords = random_coords(6, (160, 120), extent=12, origin=-6)
+    feats = feats_for(coords.shape[0], 1, 3)
+    y, pooled = net(SparseTensor(coords, feats))
+    shift = torch.tensor([0, 4 * 3, -4 * 5, 4 * 7], dtype=torch.int32)  # multiples of 4
+    y_s, pooled_s = net(SparseTensor(coords + shift, feats))
+    torch.testing.assert_close(pooled_s, pooled)
+    shifted = {tuple(k): v for k, v in _rows(y_s).items()}
+    for key, value in _rows(y).items():
+        moved = tuple(int(a + b) for a, b in zip(key, shift.tolist(), strict=True))
+        torch.testing.assert_close(shifted[moved], value)
+
+
+def test_translation_by_a_non_multiple_changes_the_result() -> None:
+    """Control for the test above: a shift by 1 regroups the stride-2 cells."""
+    torch.manual_seed(1)
+    net = _SmallNet().double()
+    coords = random_coords(6, (160, 120), extent=12, origin=-6)
+    feats = feats_for(coords.shape[0], 1, 3)
+    _, pooled = net(SparseTensor(coords, feats))
+    shift = torch.tensor([0, 1, 0, 0], dtype=torch.int32)
+    _, pooled_s = net(SparseTensor(coords + shift, feats))
+    assert not torch.allclose(pooled_s, pooled)
+
+
+def test_results_are_reproducible_and_thread_count_independent() -> None:
+    torch.manual_seed(2)
+    net = _SmallNet()
+    coords = random_coords(8, (200, 150), extent=14, origin=-7)
+
+    def run() -> tuple[torch.Tensor, ...]:
+        feats = torch.ones(coords.shape[0], 1).requires_grad_(True)
+        y, pooled = net(SparseTensor(coords, feats))
+        (y.feats.square().sum() + pooled.sum()).backward()
+        grads = tuple(p.grad.clone() for p in net.parameters())
+        net.zero_grad()
+        return (y.feats.detach(), feats.grad, *grads)
+
+    first, second = run(), run()
+    for a, b in zip(first, second, strict=True):
+        assert torch.equal(a, b)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        single = run()
+    finally:
+        torch.set_num_threads(threads)
+    for a, b in zip(first, single, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+
+
+def test_layers_of_one_forward_share_kernel_maps() -> None:
+    coords = random_coords(9, (80, 60))
+    x = SparseTensor(coords, torch.ones(coords.shape[0], 1))
+    a = Conv3d(1, 4, 3)(x)
+    b = Conv3d(4, 4, 3)(a)
+    assert x.manager.num_maps() == 1
+    down = Conv3d(4, 4, 2, stride=2)(b)
+    Conv3d(4, 4, 3)(down)
+    assert x.manager.num_maps() == 3
+    up = ConvTranspose3d(4, 4, 2, stride=2)(down)  # reuses the downsampling map
+    assert x.manager.num_maps() == 3
+    assert up.manager is x.manager and torch.equal(up.coords, coords)
+
+
+def test_bad_inputs_raise_clear_errors() -> None:
+    coords = random_coords(4, (30,))
+    x = SparseTensor(coords, torch.ones(coords.shape[0], 2))
+    with pytest.raises(SparseTensorError, match="input channels"):
+        Conv3d(3, 4, 3)(x)
+    with pytest.raises(SparseTensorError, match="not downsampled"):
+        ConvTranspose3d(2, 2)(SparseTensor(coords * 2, torch.ones(coords.shape[0], 2), stride=2))
+    with pytest.raises(SparseTensorError, match="target has tensor stride"):
+        ConvTranspose3d(2, 2)(Conv3d(2, 2, 2, stride=2)(x), Conv3d(2, 2, 2, stride=2)(x))
+    with pytest.raises(SparseTensorError, match="slots"):
+        Conv3d(2, 2, 3, algorithm="slots")
+    with pytest.raises(SparseTensorError, match="algorithm"):
+        Conv3d(2, 2, 3, algorithm="fft")
+    with pytest.raises(SparseTensorError, match="kernel_size"):
+        Conv3d(2, 2, 0)
+
+
+def test_norm_and_activation_modules_act_per_voxel() -> None:
+    coords = random_coords(12, (50, 40))
+    feats = feats_for(coords.shape[0], 4, 0)
+    x = SparseTensor(coords, feats)
+    bn = BatchNorm(4).double()
+    torch.testing.assert_close(
+        bn(x).feats, (feats - feats.mean(0)) / (feats.var(0, False) + 1e-5).sqrt()
+    )
+    assert bn(x).manager is x.manager
+
+
+# --------------------------------------------------------------------------- GPU
+
+
+def _cuda_available() -> bool:
+    return torch.cuda.is_available()
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not _cuda_available(), reason="CUDA is not available")
+def test_cuda_matches_cpu_forward_and_backward() -> None:
+    torch.manual_seed(3)
+    net = _SmallNet().double()
+    coords = random_coords(13, (300, 250, 200), extent=16, origin=-8)
+    feats = feats_for(coords.shape[0], 1, 0)
+    results = []
+    for device in ("cpu", "cuda"):
+        net.to(device).zero_grad()
+        f = feats.to(device).requires_grad_(True)
+        y, pooled = net(SparseTensor(coords.to(device), f))
+        (y.feats.square().sum() + pooled.sum()).backward()
+        results.append(
+            [y.feats.detach().cpu(), f.grad.cpu()] + [p.grad.cpu() for p in net.parameters()]
+        )
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-9, rtol=1e-9)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not _cuda_available(), reason="CUDA is not available")
+@pytest.mark.parametrize("k", [1, 2, 3, 5])
+def test_cuda_conv_matches_dense(k: int) -> None:
+    coords = random_coords(20 + k, (200, 150), extent=10).cuda()
+    x = SparseTensor(coords, feats_for(coords.shape[0], 3, k).cuda())
+    conv = Conv3d(3, 4, k).double().cuda()
+    check_against(
+        lambda f: conv(x.replace(f)).feats,
+        lambda f, w: dense_conv(coords, f, w, k, 1, 1, coords),
+        x.feats,
+        conv.weight,
+    )
