@@ -65,3 +65,20 @@ def test_cache_info_and_clear(runner: CliRunner, tmp_path: Path) -> None:
     assert info.exit_code == 0 and "1 entries" in info.output
     cleared = runner.invoke(main, ["cache", "clear", "--dir", str(tmp_path / "cache"), "--yes"])
     assert cleared.exit_code == 0 and "removed 1 entries" in cleared.output
+
+
+def test_demo_wiring_on_the_tiny_preset(
+    runner: CliRunner, tiny_sim_root: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_sim_root, data)
+    result = runner.invoke(
+        main, ["demo", "--data", str(data), "--set", f"run.runs_dir={tmp_path / 'runs'}"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "track length" in result.output and "scan pairs" in result.output
+    assert (tmp_path / "runs" / "demo" / "config.yaml").is_file()
+    assert sorted(p.name for p in data.glob("fusion_*.png"))
+    assert len(list(data.glob("vmd/*/*/pointcloud/fused/*.npz"))) > 0

@@ -1,9 +1,10 @@
 """``vinelpr demo``: the main job on the embedded default, a simulated vineyard.
 
-The demo generates a dataset in the TEMPO-VINE export layout (with the vineyard
-simulator when it is installed, otherwise with the small deterministic fixture
-generator), loads it back through the same loader real data uses, and prints the
-dataset summary. Its resolved configuration is saved in the run folder.
+The demo simulates the ``demo`` preset in the TEMPO-VINE export layout, loads it
+back through the same loader real data uses, prints the dataset summary, fuses
+every Livox/Velodyne scan pair into the ``fused`` pseudo-sensor (with one picture
+per stage) and prints the fusion statistics. Its resolved configuration is saved in
+the run folder; a second run reuses the dataset and the fused scans.
 """
 
 from __future__ import annotations
@@ -56,6 +57,15 @@ def run_demo(
     )
     echo("")
     echo(format_summary(summarize(manifest, report)))
+    if {"livox", "velodyne"} <= set(manifest.unique("sensor").tolist()):
+        from vinelpr.fusion.dataset import fuse_dataset
+
+        echo("")
+        echo("heterogeneous early fusion (Livox < split range, Velodyne beyond):")
+        fuse_dataset(
+            data_root, None, config.fusion, workers=config.run.threads, pictures=True, echo=echo
+        )
+        echo(f"fused-cloud pictures: {data_root}/fusion_<stage>.png")
     echo("")
     echo(f"resolved configuration: {run_dir / 'config.yaml'}")
     return run_dir
