@@ -394,9 +394,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="3 rounds, sizes up to 20k")
     parser.add_argument("--no-reference", action="store_true", help="skip the reference")
     parser.add_argument("--no-spconv-2t", action="store_true", help="skip spconv at 2 threads")
+    parser.add_argument("--network-only", action="store_true", help="only the network figures")
     args = parser.parse_args(argv)
     repeats = 3 if args.quick else args.repeats
     sizes = {n: v for n, v in SIZES.items() if not (args.quick and n > 20_000)}
+    if args.network_only:
+        sizes = {}
     threads_before = torch.get_num_threads()
     print(
         f"torch {torch.__version__}, {os.cpu_count()} CPUs, load average "
@@ -425,14 +428,13 @@ def main(argv: list[str] | None = None) -> int:
             rows.append((n, layer, impls, interleaved(impls, PHASES, rounds)))
             print(f"  measured N={n} {c_in}->{c_out} k{k}", file=sys.stderr, flush=True)
 
-    print()
-    header = f"{'N':>6} {'layer':>13} {'impl':>13} {'map':>9} {'fwd':>9} {'fwd+bwd':>9}  note"
-    print(header)
-    print("-" * len(header))
+    if rows:
+        header = f"{'N':>6} {'layer':>13} {'impl':>13} {'map':>9} {'fwd':>9} {'fwd+bwd':>9}  note"
+        print(f"\n{header}\n{'-' * len(header)}")
     for n, layer, impls, times in rows:
         for impl in impls:
             print(_row(n, layer, impl, times[impl.name]))
-    if sp is not None:
+    if sp is not None and rows:
         print(
             "\nSpeed-up of ours over spconv at 1 thread (its only correct configuration), "
             "same run; targets: 2 threads >= 1.30x, 1 thread >= 1.00x (fwd and fwd+bwd)"

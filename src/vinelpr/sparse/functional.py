@@ -109,6 +109,9 @@ def _pair_slices(sides: _Sides, offsets: list[int], block_side: str, rows: int) 
     Block-major when the map allows it: all offsets of one block of ``rows`` consecutive
     ``block_side`` voxels before the next block, so the rows they touch stay in cache.
     """
+    n = sides.kmap.n_b if block_side == "b" else sides.kmap.n_a
+    if n <= 4 * rows:  # few blocks: fewer, larger operations beat cache locality
+        rows = max(n, 1)
     splits = sides.kmap.blocks(block_side, rows)
     slices = []
     if splits is None:
