@@ -129,3 +129,13 @@ def test_fusion_on_simulated_scan_pairs(tiny_sim_root: Path, tmp_path: Path) -> 
         assert (labels == 0).sum() > 100 and (labels == 1).sum() > 100
         voxels = np.floor(points.astype(np.float64) / 0.1).astype(np.int64)
         assert np.unique(voxels, axis=0).shape[0] == len(points)
+
+
+def test_relative_dataset_paths_work(
+    fixture_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    shutil.copytree(fixture_root, tmp_path / "data")
+    monkeypatch.chdir(tmp_path)
+    report = fuse_dataset(Path("data"), Path("fused"), progress=False)
+    assert report.pairs > 0
+    assert len(load_dataset(tmp_path / "fused", warn=False)) == report.pairs

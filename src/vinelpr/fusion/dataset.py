@@ -216,8 +216,8 @@ def fuse_dataset(
     from vinelpr.datasets import load_dataset, read_calibration_yaml
 
     config = config or FusionConfig()
-    root = Path(root)
-    out_root = Path(out) if out is not None else root
+    root = Path(root).resolve()
+    out_root = Path(out).resolve() if out is not None else root
     manifest = load_dataset(root, warn=False)
     manifest = manifest.where(sensor=["livox", "velodyne"])
     if len(manifest) == 0:
