@@ -76,12 +76,17 @@ def load_run(run_or_checkpoint: str | Path, device: str = "cpu") -> LoadedRun:
 
 def load_scans(config: object, data_root: Path | None = None, sensor: str | None = None):
     """The run's scans for evaluation: dataset, sensor and 1 m resampling as in training."""
-    from vinelpr.datasets import load_dataset, resample_by_distance
+    from vinelpr.datasets import resample_by_distance
+    from vinelpr.training.data import load_configured_dataset
 
-    root = data_root or config.data.root  # type: ignore[attr-defined]
-    if root is None:
+    if data_root is not None:
+        config = config.model_copy(  # type: ignore[attr-defined]
+            update={"data": config.data.model_copy(update={"root": data_root})}  # type: ignore[attr-defined]
+        )
+    if config.data.root is None:  # type: ignore[attr-defined]
         raise ConfigError("data.root: no dataset given (use --data)")
-    manifest = load_dataset(root, warn=False)
+    manifest = load_configured_dataset(config)  # type: ignore[arg-type]
+    root = config.data.root  # type: ignore[attr-defined]
     chosen = sensor or config.selection.sensor  # type: ignore[attr-defined]
     selected = manifest.where(sensor=chosen)
     if not len(selected):

@@ -142,7 +142,8 @@ class TrainingData:
     notes: list[str] = field(default_factory=list)
 
 
-def _load(config: TrainingRunConfig) -> Manifest:
+def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
+    """The dataset of ``config.data`` (root, layout, GPS time gap), every sensor."""
     root = config.data.root
     if root is None:
         raise ConfigError("data.root: the dataset to train on is required")
@@ -181,7 +182,7 @@ def _select(manifest: Manifest, config: TrainingRunConfig) -> Manifest:
 
 def prepare_data(config: TrainingRunConfig) -> TrainingData:
     """Select, resample and split the scans of ``config.data.root`` for training."""
-    manifest = _select(_load(config), config)
+    manifest = _select(load_configured_dataset(config), config)
     manifest = resample_by_distance(manifest, config.data.resample_distance)
     notes = [f"{len(manifest)} {config.selection.sensor} scans selected"]
     validation = centres = None
