@@ -26,8 +26,6 @@ def test_info_prints_versions_and_devices(runner: CliRunner) -> None:
     ("command", "capability"),
     [
         ("reproduce", "the paper's experiments"),
-        ("map", "map bundles"),
-        ("localize", "on-line localisation"),
     ],
 )
 def test_unavailable_commands_say_what_is_missing(

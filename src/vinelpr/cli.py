@@ -447,10 +447,170 @@ def _register_unavailable(name: str, capability: str, help_text: str) -> None:
 
 for _name, _capability, _help in (
     ("reproduce", "the paper's experiments", "Reproduce a table or figure of the paper."),
-    ("map", "map bundles", "Build or inspect a localisation map bundle."),
-    ("localize", "on-line localisation", "Localise scans against a map bundle."),
 ):
     _register_unavailable(_name, _capability, _help)
+
+
+@main.group("map")
+def map_group() -> None:
+    """Build, extend or inspect a localisation map bundle (.vlmap)."""
+
+
+@map_group.command("build")
+@click.option(
+    "--model",
+    "model",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Trained run folder (or a checkpoint in it).",
+)
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Dataset root (default: the run's data.root).",
+)
+@click.option("--runs", default="run1,run3", show_default=True, help="Runs mapped.")
+@click.option("--campaigns", default=None, help="Only these campaigns, e.g. 05,08.")
+@click.option("--stages", default=None, help="Only these phenological stages.")
+@click.option(
+    "--rerank",
+    "rerank",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Re-ranking head (from `vinelpr rerank train`).",
+)
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--device", default="cpu", show_default=True)
+@_friendly_errors
+def map_build(
+    model: Path,
+    data: Path | None,
+    runs: str,
+    campaigns: str | None,
+    stages: str | None,
+    rerank: Path | None,
+    out: Path,
+    device: str,
+) -> None:
+    """Describe the map scans with a trained model and write a bundle."""
+    from vinelpr.localize import build_map
+
+    build_map(
+        model,
+        data,
+        runs=_split_list(runs),
+        campaigns=_split_list(campaigns),
+        stages=_split_list(stages),
+        rerank_head=rerank,
+        out=out,
+        device=device,
+        echo=click.echo,
+    )
+
+
+@map_group.command("extend")
+@click.argument("bundle", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--data", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--runs", required=True, help="Runs to add, e.g. run2.")
+@click.option("--campaigns", default=None, help="Only these campaigns.")
+@click.option("--stages", default=None, help="Only these phenological stages.")
+@click.option(
+    "--out",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Write here (default: replace BUNDLE atomically).",
+)
+@click.option("--device", default="cpu", show_default=True)
+@_friendly_errors
+def map_extend(
+    bundle: Path,
+    data: Path,
+    runs: str,
+    campaigns: str | None,
+    stages: str | None,
+    out: Path | None,
+    device: str,
+) -> None:
+    """Add new runs to a map with its own model (old scans are not re-encoded)."""
+    from vinelpr.localize import extend_map
+
+    extend_map(
+        bundle,
+        data,
+        runs=_split_list(runs),
+        campaigns=_split_list(campaigns),
+        stages=_split_list(stages),
+        out=out,
+        device=device,
+        echo=click.echo,
+    )
+
+
+@map_group.command("info")
+@click.argument("bundle", type=click.Path(dir_okay=False, path_type=Path))
+@_friendly_errors
+def map_info(bundle: Path) -> None:
+    """Check a bundle and print what it holds."""
+    from vinelpr.localize import read_map_info
+
+    click.echo(read_map_info(bundle).format())
+
+
+@main.command()
+@click.argument("bundle", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--source",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Run folder, TEMPO-VINE dataset root or ROS bag.",
+)
+@click.option(
+    "--topics",
+    default=None,
+    help="Bag topics, e.g. livox=/livox/lidar,velodyne=/velodyne_points,gps=/fix.",
+)
+@click.option("--runs", default=None, help="Runs of a dataset root, e.g. run2.")
+@click.option("--campaigns", default=None, help="Campaigns of a dataset root.")
+@click.option(
+    "--threshold",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="Confidence below which a scan is an unknown place.",
+)
+@click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--threads", type=int, default=None, help="Torch threads.")
+@_friendly_errors
+def localize(
+    bundle: Path,
+    source: Path,
+    topics: str | None,
+    runs: str | None,
+    campaigns: str | None,
+    threshold: float,
+    out: Path,
+    device: str,
+    threads: int | None,
+) -> None:
+    """Localise every scan of SOURCE against the map BUNDLE; write one CSV row per scan."""
+    from vinelpr.io.bags import parse_topic_mapping
+    from vinelpr.localize import localize_source
+    from vinelpr.utils import set_num_threads
+
+    set_num_threads(threads)
+    localize_source(
+        bundle,
+        source,
+        out,
+        threshold=threshold,
+        topics=parse_topic_mapping(_split_list(topics) or []),
+        runs=_split_list(runs),
+        campaigns=_split_list(campaigns),
+        device=device,
+        echo=click.echo,
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

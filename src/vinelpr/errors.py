@@ -34,3 +34,7 @@ class BagImportError(VinelprError):
 
 class CalibrationError(VinelprError):
     """An extrinsic calibration is missing or not a rigid transform."""
+
+
+class BundleError(VinelprError):
+    """A map bundle is missing, truncated, corrupt, of another format or version."""

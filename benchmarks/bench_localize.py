@@ -1,0 +1,145 @@
+"""End-to-end latency of on-line localisation per Livox + Velodyne scan pair.
+
+Fused MinkUNeXt-VINE at its full default size (untrained weights: timing only) with a
+(q, d) re-ranking head over the top 25, against maps of 1e3, 1e4 and 1e5 scans filled
+with synthetic descriptors. Each pair goes through every stage of
+:class:`vinelpr.localize.Localizer`: fusion, preprocessing, forward, exact search
+(faiss flat when installed, else numpy) and re-ranking. Reported: p50 and p95 of the
+end-to-end time over ``--pairs`` pairs x ``--repeats``, the per-stage medians and the
+ratio of each map's p95 to the smallest map's p95 measured in the same run (how the
+cost grows with the map). Target: p95 <= 100 ms at 1e4 scans.
+
+    python benchmarks/bench_localize.py [--sizes 1e3,1e4,1e5] [--pairs 8] [--repeats 3]
+                                        [--threads 2] [--preset tiny]
+
+The pairs are simulated with ``vinelpr.sim`` (``--preset``, default ``tiny``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+import numpy as np
+
+
+def simulated_pairs(
+    preset: str, count: int
+) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """Up to ``count`` (livox, velodyne) pairs of a simulated dataset and T_livox_velodyne."""
+    from vinelpr.datasets import load_dataset, read_calibration_yaml
+    from vinelpr.fusion import pair_by_timestamp
+    from vinelpr.fusion.dataset import relative_extrinsic
+    from vinelpr.io import read_cloud
+    from vinelpr.sim import simulate
+
+    with tempfile.TemporaryDirectory() as folder:
+        simulate(preset=preset, seed=0, out=folder, workers=1, progress=False)
+        manifest = load_dataset(folder, warn=False)
+        extrinsic = relative_extrinsic(read_calibration_yaml(folder))
+        pairs: list[tuple[np.ndarray, np.ndarray]] = []
+        for _, rows in manifest.groups(("site", "campaign", "run")):
+            run = manifest.select(rows)
+            livox, velodyne = run.where(sensor="livox"), run.where(sensor="velodyne")
+            pairing = pair_by_timestamp(livox.timestamp, velodyne.timestamp)
+            for i, j in zip(pairing.reference, pairing.partner, strict=True):
+                pairs.append((read_cloud(livox.path[i]), read_cloud(velodyne.path[j])))
+        step = max(1, len(pairs) // count)
+        return pairs[::step][:count], extrinsic
+
+
+def synthetic_database(num: int, dim: int, seed: int = 0):
+    """A map of ``num`` random unit descriptors along a synthetic trajectory."""
+    from vinelpr.localize import MapDatabase
+
+    rng = np.random.default_rng(seed)
+    desc = rng.normal(size=(num, dim)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    return MapDatabase(
+        descriptors=desc,
+        ids=np.arange(num, dtype=np.int64),
+        easting=400_000.0 + np.arange(num) * 0.5,
+        northing=np.full(num, 5_000_000.0),
+        timestamp=np.arange(num, dtype=np.int64) * 10**9,
+        site=np.full(num, "vineyard"),
+        campaign=np.full(num, "01"),
+        stage=np.full(num, "flowering"),
+        run=np.full(num, "run1"),
+        sensor=np.full(num, "fused"),
+        path=np.full(num, ""),
+        zone="32N",
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="1e3,1e4,1e5", help="map sizes (scans)")
+    parser.add_argument("--pairs", type=int, default=8, help="scan pairs timed")
+    parser.add_argument("--repeats", type=int, default=3, help="passes over the pairs")
+    parser.add_argument("--threads", type=int, default=2, help="torch / faiss threads")
+    parser.add_argument("--preset", default="tiny", help="simulator preset for the pairs")
+    parser.add_argument("--rerank-k", type=int, default=25)
+    args = parser.parse_args()
+
+    import torch
+
+    from vinelpr.config import FusionConfig
+    from vinelpr.localize import STAGES, Localizer, summarize_latency
+    from vinelpr.models import ModelDescriber, build_model
+    from vinelpr.rerank import RerankHead
+    from vinelpr.retrieval import IndexConfig, faiss_available
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    pairs, extrinsic = simulated_pairs(args.preset, args.pairs)
+    model = build_model("minkunext_vine").eval()
+    head = RerankHead(descriptor_dim=model.descriptor_dim, inputs=("q", "d")).eval()
+    describer = ModelDescriber(model, batch_size=1)
+    sizes = [int(float(s)) for s in args.sizes.split(",") if s.strip()]
+    backend = "faiss flat" if faiss_available() else "numpy brute force"
+    print(
+        f"fused MinkUNeXt-VINE ({sum(p.numel() for p in model.parameters()):,} parameters, "
+        f"{model.descriptor_dim}-d) + (q, d) head over top {args.rerank_k}; {len(pairs)} "
+        f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
+        f"{args.threads} threads"
+    )
+    header = (
+        f"{'map scans':>9}  {'p50 ms':>7}  {'p95 ms':>7}  {'x p95 of smallest':>17}  "
+        + "  ".join(f"{name:>14}" for name in STAGES)
+        + "  p95<=100"
+    )
+    print(header)
+    base_p95 = None
+    for num in sizes:
+        localizer = Localizer(
+            describer,
+            synthetic_database(num, model.descriptor_dim),
+            sensor="fused",
+            fusion=FusionConfig(),
+            extrinsic=extrinsic,
+            head=head,
+            rerank_k=args.rerank_k,
+            index=IndexConfig(kind="exact", threads=args.threads),
+        )
+        localizer.localize(*pairs[0])  # warm-up
+        latencies = [
+            localizer.localize(livox, velodyne).latency
+            for _ in range(args.repeats)
+            for livox, velodyne in pairs
+        ]
+        summary = summarize_latency(latencies)
+        p50, p95 = summary["total"]["median"], summary["total"]["p95"]
+        base_p95 = base_p95 or p95
+        stages = "  ".join(f"{summary[name]['median']:>14.2f}" for name in STAGES)
+        print(
+            f"{num:>9d}  {p50:>7.1f}  {p95:>7.1f}  {p95 / base_p95:>17.2f}  {stages}  "
+            f"{'yes' if p95 <= 100 else 'no':>8}"
+        )
+    print("stage columns: median ms per pair")
+
+
+if __name__ == "__main__":
+    main()

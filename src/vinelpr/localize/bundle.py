@@ -1,0 +1,446 @@
+"""Map bundles (``.vlmap``): everything a robot needs to localise, in one versioned file.
+
+A bundle is an uncompressed zip archive holding only plain data (nothing is
+unpickled when it is read)::
+
+    manifest.json   format name and version, creation time, vinelpr version and the
+                    sha256 of every other member
+    config.json     model name + constructor config, ModelInputConfig, map sensor,
+                    fusion config and Livox<-Velodyne extrinsic, re-ranking settings,
+                    UTM zone, distance scale of the confidence, provenance
+    model.pt        backbone weights (``torch.load(weights_only=True)``)
+    head.pt         optional re-ranking head (:func:`vinelpr.rerank.save_head` format)
+    database.npz    descriptors (N, D) float32 and per scan: ids, easting, northing,
+                    timestamp, site, campaign, stage, run, sensor, path
+                    (``np.load(allow_pickle=False)``)
+
+Every read checks the format, the version and the checksums; any mismatch, a
+truncated or corrupt file is a :class:`~vinelpr.errors.BundleError`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import io
+import json
+import os
+import pickle
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from vinelpr.errors import BundleError
+from vinelpr.utils import atomic_path
+
+if TYPE_CHECKING:
+    import torch
+
+    from vinelpr.rerank import RerankHead
+
+__all__ = [
+    "BUNDLE_FORMAT",
+    "BUNDLE_VERSION",
+    "MapBundle",
+    "MapDatabase",
+    "MapInfo",
+    "read_bundle",
+    "read_map_info",
+    "write_bundle",
+]
+
+BUNDLE_FORMAT = "vinelpr-map"
+BUNDLE_VERSION = 1
+MANIFEST = "manifest.json"
+CONFIG = "config.json"
+MODEL = "model.pt"
+HEAD = "head.pt"
+DATABASE = "database.npz"
+_TEXT_COLUMNS = ("site", "campaign", "stage", "run", "sensor", "path")
+
+
+@dataclass(frozen=True)
+class MapDatabase:
+    """The mapped scans: descriptors (N, D) float32 and one entry per scan in each column."""
+
+    descriptors: np.ndarray
+    ids: np.ndarray  # int64, unique
+    easting: np.ndarray  # float64
+    northing: np.ndarray  # float64
+    timestamp: np.ndarray  # int64 ns
+    site: np.ndarray
+    campaign: np.ndarray
+    stage: np.ndarray
+    run: np.ndarray
+    sensor: np.ndarray
+    path: np.ndarray  # scan path relative to the dataset root it came from
+    zone: str = ""
+
+    def __post_init__(self) -> None:
+        descriptors = np.asarray(self.descriptors)
+        if descriptors.ndim != 2:
+            raise BundleError(f"map descriptors must be (N, D), got shape {descriptors.shape}")
+        n = descriptors.shape[0]
+        for name in ("ids", "easting", "northing", "timestamp", *_TEXT_COLUMNS):
+            if np.asarray(getattr(self, name)).shape != (n,):
+                raise BundleError(f"map column {name!r} must have {n} entries")
+        if len(np.unique(self.ids)) != n:
+            raise BundleError("map scan ids are not unique")
+
+    def __len__(self) -> int:
+        return int(self.descriptors.shape[0])
+
+    @property
+    def dim(self) -> int:
+        """Descriptor dimension."""
+        return int(self.descriptors.shape[1])
+
+    def positions(self) -> np.ndarray:
+        """(N, 2) easting, northing."""
+        return np.column_stack([self.easting, self.northing])
+
+    def run_keys(self) -> np.ndarray:
+        """``site/campaign/run`` of every scan (how runs are told apart)."""
+        return np.array(
+            [f"{s}/{c}/{r}" for s, c, r in zip(self.site, self.campaign, self.run, strict=True)],
+            dtype=np.str_,
+        )
+
+    def append(self, other: MapDatabase) -> MapDatabase:
+        """This database followed by ``other`` (its ids shifted past the largest id here)."""
+        if other.dim != self.dim and len(other):
+            raise BundleError(
+                f"descriptor dimension {other.dim} does not match the map's {self.dim}"
+            )
+        if len(self) and len(other) and other.zone and self.zone and other.zone != self.zone:
+            raise BundleError(f"UTM zone {other.zone} does not match the map's zone {self.zone}")
+        start = int(self.ids.max()) + 1 if len(self) else 0
+        columns = {
+            name: np.concatenate(
+                [np.asarray(getattr(self, name)), np.asarray(getattr(other, name))]
+            )
+            for name in ("descriptors", "easting", "northing", "timestamp", *_TEXT_COLUMNS)
+        }
+        ids = np.concatenate([self.ids, start + np.arange(len(other), dtype=np.int64)])
+        return MapDatabase(ids=ids, zone=self.zone or other.zone, **columns)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The columns as arrays for ``np.savez``."""
+        out = {
+            "descriptors": np.ascontiguousarray(self.descriptors, dtype=np.float32),
+            "ids": np.asarray(self.ids, dtype=np.int64),
+            "easting": np.asarray(self.easting, dtype=np.float64),
+            "northing": np.asarray(self.northing, dtype=np.float64),
+            "timestamp": np.asarray(self.timestamp, dtype=np.int64),
+        }
+        out.update({name: np.asarray(getattr(self, name), dtype=np.str_) for name in _TEXT_COLUMNS})
+        return out
+
+
+@dataclass
+class MapBundle:
+    """A map bundle in memory (see the module docstring for the file)."""
+
+    model_name: str
+    model_config: dict[str, Any]
+    state_dict: dict[str, torch.Tensor]
+    input_config: dict[str, Any]
+    sensor: str
+    database: MapDatabase
+    fusion: dict[str, Any] | None = None
+    extrinsic: np.ndarray | None = None  # T_livox_velodyne, 4x4
+    head: RerankHead | None = None
+    rerank_k: int = 25
+    distance_scale: float = 1.0
+    source: dict[str, Any] = field(default_factory=dict)
+    created: str = ""
+    vinelpr_version: str = ""
+
+    def build_model(self, device: str = "cpu") -> torch.nn.Module:
+        """The backbone with its weights, in eval mode on ``device``."""
+        from vinelpr.errors import ConfigError
+        from vinelpr.models.registry import build_model
+
+        try:
+            model = build_model(self.model_name, **self.model_config)
+            model.load_state_dict(self.state_dict, strict=True)
+        except (ConfigError, RuntimeError, TypeError) as exc:
+            raise BundleError(
+                f"map bundle model {self.model_name!r} cannot be rebuilt: {exc}"
+            ) from None
+        return model.to(device).eval()
+
+    def config_dict(self) -> dict[str, Any]:
+        """What ``config.json`` holds."""
+        return {
+            "model": {"name": self.model_name, "config": self.model_config},
+            "input_config": self.input_config,
+            "sensor": self.sensor,
+            "fusion": self.fusion,
+            "extrinsics": (
+                None if self.extrinsic is None else {"T_livox_velodyne": self.extrinsic.tolist()}
+            ),
+            "rerank": (
+                None
+                if self.head is None
+                else {"k": int(self.rerank_k), "head": self.head.config_dict()}
+            ),
+            "distance_scale": float(self.distance_scale),
+            "zone": self.database.zone,
+            "source": self.source,
+        }
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    """Summary of a bundle (what ``vinelpr map info`` prints)."""
+
+    path: Path
+    format_version: int
+    created: str
+    vinelpr_version: str
+    model: str
+    sensor: str
+    descriptor_dim: int
+    num_scans: int
+    runs: dict[str, int]
+    zone: str
+    rerank: dict[str, Any] | None
+    fusion: dict[str, Any] | None
+    size_bytes: int
+
+    def format(self) -> str:
+        """Human-readable lines."""
+        lines = [
+            f"map bundle      {self.path} ({self.size_bytes / 2**20:.1f} MiB)",
+            f"format          {BUNDLE_FORMAT} v{self.format_version}, created {self.created} "
+            f"with vinelpr {self.vinelpr_version}",
+            f"model           {self.model} (descriptor dim {self.descriptor_dim})",
+            f"sensor          {self.sensor}",
+            f"scans           {self.num_scans} in UTM zone {self.zone or '?'}",
+            "re-ranking      "
+            + (
+                "none"
+                if self.rerank is None
+                else f"head {self.rerank['head']['inputs']}, top {self.rerank['k']}"
+            ),
+        ]
+        if self.fusion is not None:
+            lines.append(
+                "fusion          "
+                + ", ".join(f"{key}={value}" for key, value in sorted(self.fusion.items()))
+            )
+        lines += [f"  {key:<28} {count} scans" for key, count in sorted(self.runs.items())]
+        return "\n".join(lines)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _torch_bytes(payload: Any) -> bytes:
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return buffer.getvalue()
+
+
+def _head_bytes(head: RerankHead) -> bytes:
+    from vinelpr.rerank import save_head
+
+    with tempfile.TemporaryDirectory() as folder:
+        target = Path(folder) / HEAD
+        save_head(target, head)
+        return target.read_bytes()
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
+
+
+def write_bundle(path: str | os.PathLike[str], bundle: MapBundle) -> Path:
+    """Write ``bundle`` to ``path`` atomically (an uncompressed zip, see the module doc)."""
+    from vinelpr import __version__
+
+    members = {
+        CONFIG: json.dumps(bundle.config_dict(), indent=2, allow_nan=False).encode("utf-8"),
+        MODEL: _torch_bytes({k: v.detach().cpu() for k, v in bundle.state_dict.items()}),
+        DATABASE: _npz_bytes(bundle.database.arrays()),
+    }
+    if bundle.head is not None:
+        members[HEAD] = _head_bytes(bundle.head)
+    manifest = {
+        "format": BUNDLE_FORMAT,
+        "format_version": BUNDLE_VERSION,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "vinelpr_version": __version__,
+        "members": {name: _sha256(data) for name, data in members.items()},
+    }
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as archive:
+            archive.writestr(MANIFEST, json.dumps(manifest, indent=2) + "\n")
+            for name, data in members.items():
+                archive.writestr(name, data)
+    return target
+
+
+class _Reader:
+    """Checked access to the members of a bundle file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        if not path.is_file():
+            raise BundleError(f"{path}: map bundle not found")
+        try:
+            self.archive = zipfile.ZipFile(path, "r")
+            self.manifest = json.loads(self._raw(MANIFEST))
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+            raise BundleError(
+                f"{path}: not a readable map bundle (truncated or corrupt?): {exc}"
+            ) from None
+        if not isinstance(self.manifest, dict) or self.manifest.get("format") != BUNDLE_FORMAT:
+            raise BundleError(f"{path}: not a vinelpr map bundle (no {BUNDLE_FORMAT} manifest)")
+        version = self.manifest.get("format_version")
+        if version != BUNDLE_VERSION:
+            raise BundleError(
+                f"{path}: map bundle format version {version!r}; this vinelpr reads version "
+                f"{BUNDLE_VERSION}"
+            )
+        members = self.manifest.get("members")
+        if not isinstance(members, dict) or not {CONFIG, MODEL, DATABASE} <= set(members):
+            raise BundleError(f"{path}: manifest lists no {CONFIG}, {MODEL} and {DATABASE}")
+        self.members: dict[str, str] = members
+
+    def _raw(self, name: str) -> bytes:
+        try:
+            return self.archive.read(name)
+        except KeyError:
+            raise BundleError(f"{self.path}: member {name!r} missing") from None
+
+    def read(self, name: str) -> bytes:
+        """A member's bytes, checked against the manifest's checksum."""
+        try:
+            data = self._raw(name)
+        except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            raise BundleError(f"{self.path}: member {name!r} is corrupt: {exc}") from None
+        if _sha256(data) != self.members.get(name):
+            raise BundleError(f"{self.path}: checksum mismatch for member {name!r} (file corrupt)")
+        return data
+
+    def json(self, name: str) -> Any:
+        try:
+            return json.loads(self.read(name))
+        except ValueError as exc:
+            raise BundleError(f"{self.path}: member {name!r} is not valid JSON: {exc}") from None
+
+    def database(self, zone: str) -> MapDatabase:
+        try:
+            with np.load(io.BytesIO(self.read(DATABASE)), allow_pickle=False) as data:
+                arrays = {name: data[name] for name in data.files}
+            return MapDatabase(zone=zone, **arrays)
+        except (ValueError, OSError, EOFError, TypeError, zipfile.BadZipFile) as exc:
+            raise BundleError(f"{self.path}: {DATABASE} malformed: {exc}") from None
+
+    def close(self) -> None:
+        self.archive.close()
+
+
+def _config_field(config: dict[str, Any], key: str, kind: type, path: Path) -> Any:
+    value = config.get(key)
+    if not isinstance(value, kind):
+        raise BundleError(f"{path}: {CONFIG} field {key!r} missing or not a {kind.__name__}")
+    return value
+
+
+def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
+    """Read and check a bundle written by :func:`write_bundle`."""
+    import torch
+
+    source = Path(path)
+    reader = _Reader(source)
+    try:
+        config = reader.json(CONFIG)
+        if not isinstance(config, dict):
+            raise BundleError(f"{source}: {CONFIG} is not an object")
+        model = _config_field(config, "model", dict, source)
+        try:
+            state_dict = torch.load(
+                io.BytesIO(reader.read(MODEL)), map_location="cpu", weights_only=True
+            )
+        except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as exc:
+            raise BundleError(f"{source}: {MODEL} unreadable: {exc}") from None
+        if not isinstance(state_dict, dict):
+            raise BundleError(f"{source}: {MODEL} holds no state dict")
+        head = None
+        rerank = config.get("rerank")
+        if rerank is not None:
+            head = _read_head(reader.read(HEAD), source)
+        extrinsics = config.get("extrinsics")
+        extrinsic = None
+        if extrinsics is not None:
+            extrinsic = np.asarray(extrinsics["T_livox_velodyne"], dtype=np.float64)
+        zone = str(config.get("zone") or "")
+        return MapBundle(
+            model_name=str(_config_field(model, "name", str, source)),
+            model_config=_config_field(model, "config", dict, source),
+            state_dict=state_dict,
+            input_config=_config_field(config, "input_config", dict, source),
+            sensor=str(_config_field(config, "sensor", str, source)),
+            database=reader.database(zone),
+            fusion=config.get("fusion"),
+            extrinsic=extrinsic,
+            head=head,
+            rerank_k=int(rerank["k"]) if rerank else 25,
+            distance_scale=float(config.get("distance_scale", 1.0)),
+            source=dict(config.get("source") or {}),
+            created=str(reader.manifest.get("created", "")),
+            vinelpr_version=str(reader.manifest.get("vinelpr_version", "")),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, BundleError):
+            raise
+        raise BundleError(f"{source}: {CONFIG} malformed: {exc!r}") from None
+    finally:
+        reader.close()
+
+
+def _read_head(data: bytes, source: Path) -> RerankHead:
+    from vinelpr.rerank import HeadFileError, load_head
+
+    with tempfile.TemporaryDirectory() as folder:
+        target = Path(folder) / HEAD
+        target.write_bytes(data)
+        try:
+            return load_head(target)
+        except HeadFileError as exc:
+            raise BundleError(f"{source}: re-ranking head unreadable: {exc}") from None
+
+
+def read_map_info(path: str | os.PathLike[str]) -> MapInfo:
+    """Summary of a bundle; checks it like :func:`read_bundle` does."""
+    bundle = read_bundle(path)
+    keys, counts = np.unique(bundle.database.run_keys(), return_counts=True)
+    config = bundle.config_dict()
+    return MapInfo(
+        path=Path(path),
+        format_version=BUNDLE_VERSION,
+        created=bundle.created,
+        vinelpr_version=bundle.vinelpr_version,
+        model=bundle.model_name,
+        sensor=bundle.sensor,
+        descriptor_dim=bundle.database.dim,
+        num_scans=len(bundle.database),
+        runs={str(k): int(c) for k, c in zip(keys, counts, strict=True)},
+        zone=bundle.database.zone,
+        rerank=config["rerank"],
+        fusion=bundle.fusion,
+        size_bytes=Path(path).stat().st_size,
+    )

@@ -1,0 +1,278 @@
+"""On-line localisation of one scan (pair) against a map: :class:`Localizer`.
+
+For each query the pipeline is the offline one, stage by stage:
+
+1. *pairing + fusion* (fused maps): the Velodyne cloud is moved into the Livox frame
+   with the bundle's extrinsic and fused with the bundle's fusion config, as
+   :func:`vinelpr.fusion.dataset.fuse_dataset` fused the map scans;
+2. *preprocess*: :func:`vinelpr.preprocess.backbone.preprocess_cloud` with the model's
+   input config;
+3. *forward*: the backbone (:meth:`ModelDescriber.describe_inputs`);
+4. *search*: exact L2 top-K over the map descriptors (:func:`vinelpr.retrieval.build_index`);
+5. *re-ranking* (maps with a head): the top ``rerank_k`` re-ordered by the head's
+   probabilities (:func:`vinelpr.retrieval.rerank_search`, as ``evaluate --rerank``).
+
+The *confidence* is the head's probability for the chosen candidate when the map has a
+head; otherwise ``1 / (1 + d / s)`` with ``d`` the descriptor distance of the best
+candidate and ``s`` the map's distance scale (the median distance from a map scan to
+its nearest other map scan), so 0.5 at a typical neighbour distance and 1 for an
+identical descriptor. A match is *known* when the confidence reaches the threshold.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from vinelpr.errors import VinelprError
+from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle
+from vinelpr.localize.latency import StageLatency, stopwatch
+
+if TYPE_CHECKING:
+    from vinelpr.config import FusionConfig
+    from vinelpr.models import ModelDescriber
+    from vinelpr.retrieval import IndexConfig
+
+__all__ = ["DEFAULT_THRESHOLD", "DEFAULT_TOP_K", "LocalizeError", "Localizer", "Match"]
+
+DEFAULT_THRESHOLD = 0.5
+DEFAULT_TOP_K = 10
+
+
+class LocalizeError(VinelprError):
+    """A query does not fit the map (missing sensor, wrong shape)."""
+
+
+@dataclass(frozen=True)
+class Match:
+    """Where a scan is, and how sure.
+
+    ``easting``/``northing``/``zone``: position of the best candidate. ``ids``,
+    ``distances`` (descriptor L2), ``scores`` (head probabilities, or the distance
+    confidence without a head) and ``positions`` (K, 2) describe the top-K candidates
+    in their final order. ``known`` is ``confidence >= threshold``.
+    """
+
+    easting: float
+    northing: float
+    zone: str
+    confidence: float
+    known: bool
+    ids: np.ndarray
+    distances: np.ndarray
+    scores: np.ndarray
+    positions: np.ndarray
+    latency: StageLatency
+    timestamp: int | None = None
+
+    @property
+    def top_id(self) -> int:
+        """Map id of the best candidate (-1 for an empty map)."""
+        return int(self.ids[0]) if len(self.ids) else -1
+
+
+def _as_cloud(points: Any, name: str) -> np.ndarray:
+    array = np.asarray(points)
+    if array.ndim != 2 or array.shape[1] < 3:
+        raise LocalizeError(f"{name} cloud must be an (N, >=3) array, got shape {array.shape}")
+    return array
+
+
+class Localizer:
+    """Localise scans against a map (see the module docstring for the stages)."""
+
+    def __init__(
+        self,
+        describer: ModelDescriber,
+        database: MapDatabase,
+        *,
+        sensor: str,
+        fusion: FusionConfig | None = None,
+        extrinsic: np.ndarray | None = None,
+        head: Any | None = None,
+        rerank_k: int = 25,
+        distance_scale: float = 1.0,
+        threshold: float = DEFAULT_THRESHOLD,
+        top_k: int = DEFAULT_TOP_K,
+        index: IndexConfig | str | None = None,
+    ) -> None:
+        from vinelpr.retrieval import build_index
+
+        if len(database) == 0:
+            raise LocalizeError("the map holds no scan")
+        if sensor == "fused" and (fusion is None or extrinsic is None):
+            raise LocalizeError("a fused map needs its fusion config and Livox<-Velodyne extrinsic")
+        if top_k < 1 or rerank_k < 1:
+            raise LocalizeError(f"top_k and rerank_k must be >= 1, got {top_k}, {rerank_k}")
+        self.describer = describer
+        self.database = database
+        self.sensor = sensor
+        self.fusion = fusion
+        self.extrinsic = None if extrinsic is None else np.asarray(extrinsic, dtype=np.float64)
+        self.head = head
+        self.rerank_k = int(rerank_k)
+        self.distance_scale = float(distance_scale) if distance_scale > 0 else 1.0
+        self.threshold = float(threshold)
+        self.top_k = int(top_k)
+        self.index = build_index(database.descriptors, index)
+        self._positions = database.positions()
+        self._search_k = min(
+            max(self.top_k, self.rerank_k if head is not None else 0), len(database)
+        )
+
+    @classmethod
+    def from_bundle(
+        cls,
+        bundle: MapBundle,
+        device: str = "cpu",
+        *,
+        threshold: float = DEFAULT_THRESHOLD,
+        top_k: int = DEFAULT_TOP_K,
+        index: IndexConfig | str | None = None,
+    ) -> Localizer:
+        """A localizer of an in-memory bundle."""
+        from vinelpr.config import FusionConfig
+        from vinelpr.models import ModelDescriber
+        from vinelpr.preprocess.backbone import ModelInputConfig
+
+        describer = ModelDescriber(
+            bundle.build_model(device),
+            ModelInputConfig.model_validate(bundle.input_config),
+            batch_size=1,
+            device=device,
+        )
+        head = None if bundle.head is None else bundle.head.to(device).eval()
+        return cls(
+            describer,
+            bundle.database,
+            sensor=bundle.sensor,
+            fusion=None if bundle.fusion is None else FusionConfig.model_validate(bundle.fusion),
+            extrinsic=bundle.extrinsic,
+            head=head,
+            rerank_k=bundle.rerank_k,
+            distance_scale=bundle.distance_scale,
+            threshold=threshold,
+            top_k=top_k,
+            index=index,
+        )
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        device: str = "cpu",
+        *,
+        threshold: float = DEFAULT_THRESHOLD,
+        top_k: int = DEFAULT_TOP_K,
+        index: IndexConfig | str | None = None,
+    ) -> Localizer:
+        """Load a ``.vlmap`` bundle (checked) and ready it for queries."""
+        return cls.from_bundle(
+            read_bundle(path), device, threshold=threshold, top_k=top_k, index=index
+        )
+
+    @property
+    def needs_pair(self) -> bool:
+        """True when queries are Livox + Velodyne pairs (a fused map)."""
+        return self.sensor == "fused"
+
+    def fuse(self, livox: np.ndarray, velodyne: np.ndarray) -> np.ndarray:
+        """The fused (K, 4) cloud (x, y, z, 0) of a pair, as the map's fused scans were made."""
+        from vinelpr.fusion import fuse_livox_velodyne
+
+        fusion = self.fusion
+        assert fusion is not None and self.extrinsic is not None
+        fused = fuse_livox_velodyne(
+            _as_cloud(livox, "livox"),
+            _as_cloud(velodyne, "velodyne"),
+            self.extrinsic,
+            split_range=fusion.split_range,
+            voxel_size=fusion.voxel_size,
+            range_mode=fusion.range_mode,
+            min_range=fusion.min_range,
+            max_range=fusion.max_range,
+        )
+        points = fused.points.astype(np.float32)
+        # The map scans were read back from their .npz files, which adds a zero intensity.
+        return np.hstack([points, np.zeros((len(points), 1), dtype=np.float32)])
+
+    def _query_cloud(
+        self, livox: Any, velodyne: Any, cloud: Any, times: dict[str, float]
+    ) -> np.ndarray:
+        if cloud is not None:
+            return _as_cloud(cloud, "query")
+        if self.needs_pair:
+            if livox is None or velodyne is None:
+                raise LocalizeError("this map is fused: give livox= and velodyne= (or cloud=)")
+            with stopwatch(times, "pairing_fusion"):
+                return self.fuse(livox, velodyne)
+        given = {"livox": livox, "velodyne": velodyne}
+        if given.get(self.sensor) is None:
+            raise LocalizeError(f"this map is of sensor {self.sensor!r}: give cloud=")
+        return _as_cloud(given[self.sensor], self.sensor)
+
+    def localize(
+        self,
+        livox: np.ndarray | None = None,
+        velodyne: np.ndarray | None = None,
+        *,
+        cloud: np.ndarray | None = None,
+        timestamp: int | None = None,
+        pairing_ms: float = 0.0,
+    ) -> Match:
+        """Localise one scan: a Livox + Velodyne pair (each in its own frame) for a fused
+        map, or ``cloud`` (the map's sensor, or an already fused cloud)."""
+        from vinelpr.preprocess.backbone import preprocess_cloud
+        from vinelpr.retrieval import rerank_search
+
+        times: dict[str, float] = {"pairing_fusion": float(pairing_ms)}
+        points = self._query_cloud(livox, velodyne, cloud, times)
+        with stopwatch(times, "preprocess"):
+            model_input = preprocess_cloud(points, self.describer.input_config)
+        with stopwatch(times, "forward"):
+            query = self.describer.describe_inputs([model_input])
+        with stopwatch(times, "search"):
+            found = self.index.search(query, self._search_k)
+        scores: np.ndarray | None = None
+        if self.head is not None:
+            with stopwatch(times, "rerank"):
+                found, scores = rerank_search(
+                    found, query, self.database.descriptors, self.head, self.rerank_k
+                )
+        return self._match(found, scores, timestamp, StageLatency(**times))
+
+    def _match(
+        self, found: Any, scores: np.ndarray | None, timestamp: int | None, latency: StageLatency
+    ) -> Match:
+        rows = found.ids[0, : self.top_k]
+        distances = found.distances[0, : self.top_k].astype(np.float64)
+        valid = rows >= 0
+        rows, distances = rows[valid], distances[valid]
+        if scores is None:
+            candidate_scores = 1.0 / (1.0 + distances / self.distance_scale)
+        else:
+            candidate_scores = np.full(len(rows), np.nan)
+            scored = min(scores.shape[1], len(rows))
+            candidate_scores[:scored] = scores[0, :scored]
+        confidence = float(candidate_scores[0]) if len(rows) else 0.0
+        if math.isnan(confidence):
+            confidence = 0.0
+        positions = self._positions[rows]
+        east, north = positions[0] if len(rows) else (math.nan, math.nan)
+        return Match(
+            easting=float(east),
+            northing=float(north),
+            zone=self.database.zone,
+            confidence=confidence,
+            known=confidence >= self.threshold,
+            ids=self.database.ids[rows],
+            distances=distances,
+            scores=candidate_scores,
+            positions=positions,
+            latency=latency,
+            timestamp=timestamp,
+        )
