@@ -34,20 +34,6 @@ def _friendly_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def _not_available(command: str, capability: str) -> Callable[..., None]:
-    """Body of a subcommand whose capability is not part of this version yet."""
-
-    def body(**_: Any) -> None:
-        click.echo(
-            f"error: `vinelpr {command}` is not available in vinelpr {__version__}: "
-            f"{capability} is not implemented yet.",
-            err=True,
-        )
-        sys.exit(2)
-
-    return body
-
-
 config_option = click.option(
     "--config",
     "config_path",
@@ -134,11 +120,8 @@ def simulate(
     preview: bool,
 ) -> None:
     """Simulate a vineyard dataset in the TEMPO-VINE (or BLT) export layout."""
-    try:
-        from vinelpr.sim import simulate as run_simulation
-    except ImportError:
-        _not_available("simulate", "the vineyard simulator")()
-        return
+    from vinelpr.sim import simulate as run_simulation
+
     result = run_simulation(
         preset=preset,
         seed=seed,
@@ -201,22 +184,135 @@ def import_bag(
 
 
 @main.command()
-@config_option
-@set_option
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs/demo"),
+    show_default=True,
+    help="Folder of the demo (dataset, models, evaluations, report).",
+)
+@click.option(
+    "--seed", type=int, default=0, show_default=True, help="Simulation and training seed."
+)
 @click.option(
     "--data",
     type=click.Path(file_okay=False, path_type=Path),
     default=None,
-    help="Use this dataset instead of generating one.",
+    help="Use this TEMPO-VINE-layout dataset (with livox and velodyne) instead of simulating.",
+)
+@click.option(
+    "--scale",
+    default="demo",
+    show_default=True,
+    help="Scale of configs/experiments/common.yaml (tiny: a smoke test in about a minute).",
+)
+@click.option("--threads", type=int, default=2, show_default=True)
+@click.option(
+    "--experiments",
+    "experiments_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Experiments folder (default: configs/experiments).",
 )
 @_friendly_errors
-def demo(config_path: Path | None, overrides: tuple[str, ...], data: Path | None) -> None:
-    """Run the main job on the embedded default (a simulated vineyard)."""
-    from vinelpr.config import load_config
+def demo(
+    out: Path,
+    seed: int,
+    data: Path | None,
+    scale: str,
+    threads: int,
+    experiments_dir: Path | None,
+) -> None:
+    """Simulate a vineyard, fuse, train MinkUNeXt-VINE(++) on three sensor set-ups, evaluate."""
     from vinelpr.experiments.demo import run_demo
 
-    config = load_config(config_path, ("run.name=demo", *overrides))
-    run_demo(config, data_root=data, echo=click.echo)
+    run_demo(
+        out,
+        data=data,
+        seed=seed,
+        scale=scale,
+        threads=threads,
+        experiments_dir=experiments_dir,
+        echo=click.echo,
+    )
+
+
+@main.command()
+@click.argument("experiment")
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="TEMPO-VINE-layout dataset (default: simulate the scale's preset into OUT/data).",
+)
+@click.option(
+    "--blt-data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="BLT-layout dataset for blt-rerank (default: simulate the BLT-like preset).",
+)
+@click.option(
+    "--scale",
+    default="demo",
+    show_default=True,
+    help="full (the paper's settings, a GPU), demo (a laptop CPU) or tiny (smoke test).",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Output folder (default: runs/reproduce-EXPERIMENT-SCALE).",
+)
+@click.option(
+    "--models",
+    "models_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Trained-model store, shareable between outputs (default: OUT/models).",
+)
+@click.option(
+    "--experiments",
+    "experiments_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Experiments folder (default: configs/experiments).",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--threads", type=int, default=2, show_default=True)
+@_friendly_errors
+def reproduce(
+    experiment: str,
+    data: Path | None,
+    blt_data: Path | None,
+    scale: str,
+    out: Path | None,
+    models_dir: Path | None,
+    experiments_dir: Path | None,
+    seed: int,
+    threads: int,
+) -> None:
+    """Reproduce a table or figure of the paper (EXPERIMENT: a name in configs/experiments,
+    e.g. fusion-ablation, cross-sensor, rerank-ablation, blt-rerank, compute,
+    cross-season, final, all; or a YAML path). Resumes where an earlier run stopped."""
+    from vinelpr.experiments.reproduce import reproduce as run_reproduce
+
+    words = ["vinelpr reproduce", experiment, "--scale", scale]
+    for flag, value in (("--data", data), ("--blt-data", blt_data), ("--out", out)):
+        if value is not None:
+            words += [flag, str(value)]
+    run_reproduce(
+        experiment,
+        data=data,
+        blt_data=blt_data,
+        scale=scale,
+        out=out,
+        models_dir=models_dir,
+        experiments_dir=experiments_dir,
+        seed=seed,
+        threads=threads,
+        command=" ".join(words),
+        echo=click.echo,
+    )
 
 
 @main.command()
@@ -431,24 +527,6 @@ def _split_list(text: str | None) -> list[str] | None:
     if text is None:
         return None
     return [item.strip() for item in text.split(",") if item.strip()]
-
-
-def _register_unavailable(name: str, capability: str, help_text: str) -> None:
-    """Add a subcommand that says which capability is missing and exits 2."""
-    command = click.Command(
-        name,
-        callback=_not_available(name, capability),
-        help=f"{help_text} (not available yet: {capability})",
-        params=[click.Argument(["args"], nargs=-1, required=False)],
-        context_settings={"ignore_unknown_options": True, "allow_extra_args": True},
-    )
-    main.add_command(command)
-
-
-for _name, _capability, _help in (
-    ("reproduce", "the paper's experiments", "Reproduce a table or figure of the paper."),
-):
-    _register_unavailable(_name, _capability, _help)
 
 
 @main.group("map")

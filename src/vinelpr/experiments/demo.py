@@ -1,71 +1,121 @@
-"""``vinelpr demo``: the main job on the embedded default, a simulated vineyard.
+"""``vinelpr demo``: the story of the paper on the embedded default, a simulated vineyard.
 
-The demo simulates the ``demo`` preset in the TEMPO-VINE export layout, loads it
-back through the same loader real data uses, prints the dataset summary, fuses
-every Livox/Velodyne scan pair into the ``fused`` pseudo-sensor (with one picture
-per stage) and prints the fusion statistics. Its resolved configuration is saved in
-the run folder; a second run reuses the dataset and the fused scans.
+1. simulate the ``demo`` preset (TEMPO-VINE layout; reused when already there);
+2. print the dataset summary;
+3. fuse every Livox/Velodyne pair (Livox below 10 m, Velodyne beyond) with pictures;
+4. train MinkUNeXt-VINE on Livox, Velodyne and the fused cloud, and a (q, d)
+   re-ranking head for each (the ``demo`` experiment of ``configs/experiments``);
+5. evaluate run2 against run1 + run3 per campaign, without and with re-ranking;
+6. print the sensor x re-ranking table and where the report is.
+
+Everything is cached in the output folder, so a second run only re-prints.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
-from vinelpr.config import VinelprConfig, save_config
+from vinelpr.experiments.reproduce import ReproduceResult, reproduce
+
+__all__ = ["DemoResult", "demo_table", "run_demo"]
 
 Echo = Callable[[str], None]
 
+#: Rough cost of each stage on two CPU cores, for the printed plan.
+_PLAN = (
+    ("simulate the demo vineyard (2,284 scans)", "about 1-2 min, skipped when present"),
+    ("fuse 1,142 Livox/Velodyne pairs", "about 30 s"),
+    ("train MinkUNeXt-VINE on livox, velodyne, fused", "about 2-3 min each"),
+    ("train the three re-ranking heads", "about 10 s each"),
+    ("describe and evaluate", "about 1-2 min"),
+)
 
-def _generate_dataset(root: Path, seed: int, echo: Echo) -> str:
-    """Write the demo dataset under ``root``; return how it was made."""
-    try:
-        from vinelpr.sim import simulate
-    except ImportError:
-        simulate = None
-    if simulate is not None:
-        echo(f"simulating the demo vineyard into {root} ...")
-        simulate(preset="demo", seed=seed, out=root, workers=2)
-        return "simulated (demo preset)"
-    from vinelpr.datasets.fixture import make_fixture_dataset
 
-    echo(f"writing the generated fixture dataset into {root} ...")
-    make_fixture_dataset(root, seed=seed)
-    return "generated fixture"
+@dataclass(frozen=True)
+class DemoResult:
+    """The demo's table (as text), report and reproduction result."""
+
+    table: str
+    report: Path
+    result: ReproduceResult
+
+
+def demo_table(result: ReproduceResult) -> str:
+    """The sensor x re-ranking table (R@1 / R@1%) of the demo experiment, as text."""
+    from vinelpr.experiments.report import format_result_table
+    from vinelpr.experiments.tables import ResultTable
+
+    for experiment in result.results:
+        for table in experiment.tables:
+            if isinstance(table, ResultTable) and table.key == "final_rerank":
+                return format_result_table(table, markdown=False)
+    raise LookupError("the demo experiment produced no re-ranking table")
 
 
 def run_demo(
-    config: VinelprConfig,
-    data_root: Path | None = None,
+    out: Path,
+    *,
+    data: Path | None = None,
+    seed: int = 0,
+    scale: str = "demo",
+    threads: int = 2,
+    experiments_dir: Path | None = None,
+    progress: bool = True,
     echo: Echo = print,
-) -> Path:
-    """Run the demo and return its run folder (which holds ``config.yaml``)."""
+) -> DemoResult:
+    """Run the demo into ``out`` (dataset in ``out/data`` unless ``data`` is given)."""
     from vinelpr.datasets import format_summary, load_dataset, summarize
+    from vinelpr.experiments.spec import load_common, load_experiment
+    from vinelpr.experiments.workspace import Workspace
+    from vinelpr.utils import set_num_threads
 
-    run_dir = config.run.run_dir
-    save_config(config, run_dir / "config.yaml")
-    if data_root is None:
-        data_root = run_dir / "data"
-        marker = data_root / ".complete"
-        if marker.is_file():
-            echo(f"reusing the dataset in {data_root}")
-        else:
-            origin = _generate_dataset(data_root, config.run.seed, echo)
-            marker.write_text(origin + "\n")
-    manifest, report = load_dataset(
-        data_root, layout=config.data.layout, return_report=True, warn=False
+    set_num_threads(threads)
+    spec = load_experiment("demo", experiments_dir)
+    common = load_common(spec.folder)
+    root = Path(data) if data is not None else Path(out) / "data"
+    echo("vinelpr demo: MinkUNeXt-VINE++ on a simulated vineyard (not TEMPO-VINE)")
+    for index, (stage, estimate) in enumerate(_PLAN, 1):
+        echo(f"  {index}. {stage} ({estimate})")
+    echo("")
+    ws = Workspace(
+        common=common,
+        scale_name=scale,
+        out=Path(out).resolve(),
+        models_dir=(Path(out) / "models").resolve(),
+        data_roots={"tempo_vine": root},
+        seed=seed,
+        threads=threads,
+        progress=progress,
+        echo=echo,
     )
-    echo("")
+    root = ws.dataset_root("tempo_vine")
+    manifest, report = load_dataset(root, return_report=True, warn=False)
     echo(format_summary(summarize(manifest, report)))
-    if {"livox", "velodyne"} <= set(manifest.unique("sensor").tolist()):
-        from vinelpr.fusion.dataset import fuse_dataset
-
-        echo("")
-        echo("heterogeneous early fusion (Livox < split range, Velodyne beyond):")
-        fuse_dataset(
-            data_root, None, config.fusion, workers=config.run.threads, pictures=True, echo=echo
-        )
-        echo(f"fused-cloud pictures: {data_root}/fusion_<stage>.png")
     echo("")
-    echo(f"resolved configuration: {run_dir / 'config.yaml'}")
-    return run_dir
+    echo("heterogeneous early fusion (Livox < 10 m, Velodyne beyond):")
+    ws.dataset_root("tempo_vine", need_fused=True)
+    echo(f"fused-cloud pictures: {root}/fusion_<stage>.png")
+    echo("")
+    result = reproduce(
+        spec.name,
+        data=root,
+        scale=scale,
+        out=out,
+        experiments_dir=Path(spec.folder),
+        seed=seed,
+        threads=threads,
+        progress=progress,
+        command=f"vinelpr demo --out {out} --seed {seed}",
+        echo=echo,
+        workspace=ws,
+    )
+    table = demo_table(result)
+    echo("")
+    echo("MinkUNeXt-VINE, run2 queries against run1 + run3, mean over campaigns")
+    echo("cells: R@1 / R@1% (percent), measured on the simulated vineyard")
+    echo(table)
+    echo("")
+    echo(f"report: {result.report}")
+    return DemoResult(table, result.report, result)

@@ -28,7 +28,10 @@ __all__ = [
     "evaluation_pairs",
     "load_run",
     "load_scans",
+    "protocol_pairs",
+    "test_zone_centres",
     "train_run_rerank_head",
+    "training_scans",
 ]
 
 PROTOCOLS = ("tempo_vine", "zones")
@@ -96,18 +99,24 @@ def load_scans(config: object, data_root: Path | None = None, sensor: str | None
     return resample_by_distance(selected, config.data.resample_distance)  # type: ignore[attr-defined]
 
 
-def evaluation_pairs(manifest, protocol: str = "tempo_vine", zone_radius: float = 15.0):
+def evaluation_pairs(
+    manifest,
+    protocol: str = "tempo_vine",
+    zone_radius: float = 15.0,
+    zone_centres: np.ndarray | None = None,
+):
     """(database, query) pairs of a protocol.
 
     ``tempo_vine``: per campaign, run2 against run1 + run3. ``zones`` (BLT): the scans
-    inside the test zones; each session's scans are queries against the other sessions'.
+    inside the test zones (``zone_centres``, else chosen from ``manifest``); each
+    session's scans are queries against the other sessions'.
     """
     from vinelpr.datasets.splits import EvalPair, tempo_vine_test_pairs, zone_split
 
     if protocol == "tempo_vine":
         pairs = tempo_vine_test_pairs(manifest)
     elif protocol == "zones":
-        test = zone_split(manifest, radius=zone_radius).test
+        test = zone_split(manifest, zone_centres, radius=zone_radius).test
         pairs = []
         for run in test.unique("run").tolist():
             queries, database = test.where(run=run), test.select(test.run != run)
@@ -120,7 +129,64 @@ def evaluation_pairs(manifest, protocol: str = "tempo_vine", zone_radius: float 
     return pairs
 
 
-def describe_cached(loaded: LoadedRun, manifest, echo: Echo | None = None) -> np.ndarray:
+def test_zone_centres(config: object) -> np.ndarray:
+    """The BLT test-zone centres of a run, chosen exactly as training chose them (from
+    all scans of the run's sensor, before resampling) unless the configuration lists them."""
+    from vinelpr.datasets.splits import default_zone_centres
+    from vinelpr.training.data import load_configured_dataset
+
+    sel = config.selection  # type: ignore[attr-defined]
+    if sel.test_zone_centres is not None:
+        return np.asarray(sel.test_zone_centres, dtype=np.float64).reshape(-1, 2)
+    scans = load_configured_dataset(config).where(sensor=sel.sensor)  # type: ignore[arg-type]
+    return default_zone_centres(scans, num_zones=sel.test_zones, radius=sel.test_zone_radius)
+
+
+def protocol_pairs(
+    config: object,
+    manifest,
+    protocol: str = "tempo_vine",
+    stages: Sequence[str] | None = None,
+    map_transfer: tuple[str, str] | None = None,
+):
+    """The evaluation pairs of a run's scans: the protocol's pairs restricted to
+    ``stages``, or with ``map_transfer`` = (database stage, query stage) the "old map"
+    pair (database runs of one stage, query runs of the other)."""
+    from vinelpr.datasets.splits import cross_stage_pair
+
+    if map_transfer is not None:
+        return [cross_stage_pair(manifest, *map_transfer)]
+    if stages is not None:
+        manifest = manifest.where(stage=list(stages))
+        if not len(manifest):
+            raise ConfigError(f"no scans of the stages {list(stages)}")
+    if protocol == "zones":
+        sel = config.selection  # type: ignore[attr-defined]
+        return evaluation_pairs(manifest, "zones", sel.test_zone_radius, test_zone_centres(config))
+    return evaluation_pairs(manifest, protocol)
+
+
+def training_scans(config: object, manifest):
+    """The rows of ``manifest`` (already one sensor, resampled) that the run trained on:
+    its split (training runs, or outside the test zones) and stage/campaign/site choice."""
+    from vinelpr.datasets.splits import zone_mask
+
+    sel = config.selection  # type: ignore[attr-defined]
+    chosen = manifest
+    if sel.split == "tempo_vine":
+        chosen = chosen.where(run=list(sel.runs))
+    elif sel.split == "zones":
+        inside = zone_mask(chosen.positions(), test_zone_centres(config), sel.test_zone_radius)
+        chosen = chosen.select(~inside)
+    for column, values in (("site", sel.sites), ("stage", sel.stages), ("campaign", sel.campaigns)):
+        if values is not None:
+            chosen = chosen.where(**{column: list(values)})
+    return chosen
+
+
+def describe_cached(
+    loaded: LoadedRun, manifest, echo: Echo | None = None, progress: bool = False
+) -> np.ndarray:
     """Descriptors of every row of ``manifest``, cached in the run folder.
 
     The cache key covers the checkpoint (size and modification time) and the scan
@@ -144,7 +210,7 @@ def describe_cached(loaded: LoadedRun, manifest, echo: Echo | None = None) -> np
             pass
     if echo is not None:
         echo(f"describing {len(manifest)} scans with {loaded.checkpoint} ...")
-    descriptors = describe_manifest(loaded.describer, manifest)
+    descriptors = describe_manifest(loaded.describer, manifest, progress=progress)
     with atomic_path(cache) as tmp:
         np.savez(tmp, descriptors=descriptors)
     return descriptors
@@ -167,7 +233,7 @@ def evaluate_run(
 
     loaded = load_run(run_or_checkpoint, device)
     manifest = load_scans(loaded.config, data_root, sensor)
-    pairs = evaluation_pairs(manifest, protocol)
+    pairs = protocol_pairs(loaded.config, manifest, protocol)
     descriptors = describe_cached(loaded, manifest, echo)
     head = load_head(rerank_head, device) if rerank_head is not None else None
     result = evaluate_protocol(manifest, descriptors, pairs, rerank_head=head)
@@ -194,15 +260,16 @@ def train_run_rerank_head(
     echo: Echo = print,
 ) -> Path:
     """Mine candidates among the run's training scans, train a head, save it beside the run."""
-    from vinelpr.datasets.splits import tempo_vine_train
     from vinelpr.rerank import RerankTrainConfig, save_head, train_rerank_head
+    from vinelpr.retrieval.sets import manifest_rows
 
     loaded = load_run(run_or_checkpoint, device)
     manifest = load_scans(loaded.config, data_root, sensor)
-    train = tempo_vine_train(manifest, runs=loaded.config.selection.runs)  # type: ignore[attr-defined]
+    train = training_scans(loaded.config, manifest)
     if not len(train):
-        raise ConfigError("no training scans (run1/run3) to mine re-ranking candidates from")
-    descriptors = describe_cached(loaded, train, echo)
+        raise ConfigError("no training scans of the run to mine re-ranking candidates from")
+    # the whole scan set is described once and shared with `evaluate` (same cache entry)
+    descriptors = describe_cached(loaded, manifest, echo)[manifest_rows(manifest, train)]
     config = RerankTrainConfig(
         epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, device=device
     )

@@ -185,12 +185,15 @@ def describe_manifest(
     describer: PlaceDescriber,
     manifest: Manifest,
     reader: Callable[[str], np.ndarray] | None = None,
+    progress: bool = False,
 ) -> np.ndarray:
     """Descriptors of every scan of ``manifest`` (row order), read with ``reader``
-    (default :func:`vinelpr.io.read_cloud`)."""
+    (default :func:`vinelpr.io.read_cloud`); ``progress`` shows a bar over the scans."""
+    from tqdm.auto import tqdm
+
     if reader is None:
         from vinelpr.io import read_cloud
 
         reader = read_cloud
-    paths = manifest.column("path")
+    paths = tqdm(manifest.column("path"), desc="describe", unit="scan", disable=not progress)
     return describer.describe_clouds(reader(str(path)) for path in paths)

@@ -1,0 +1,11 @@
+# The final comparison: every method trained and tested on all stages, on Velodyne and
+# Livox; MinkUNeXt-VINE also on the fused cloud, and MinkUNeXt-VINE++ (fusion plus the
+# (q, d) re-ranking head); Scan Context as the handcrafted row.
+name: final
+title: Final comparison (all stages)
+kind: final
+methods: [pointnetvlad, minkloc3dv2, minkunext, minkunext_vine]
+sensors: [velodyne, livox, fused]
+rerank_inputs:
+  - [q, d]
+handcrafted: [scancontext]

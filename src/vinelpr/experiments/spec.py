@@ -1,0 +1,208 @@
+"""Experiment specifications: the YAML files of ``configs/experiments/``.
+
+An experiment file names its ``kind`` (the table or figure of the paper it
+reproduces) and the parameters of that kind (methods, sensors, stages, ...). The
+folder's ``common.yaml`` holds what every experiment shares: each method's base
+training configuration and the *scales* (``full``, ``demo``, ``tiny``), i.e. the
+configuration overrides that size the networks and the training to the hardware.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import Field, ValidationError, model_validator
+
+from vinelpr.config import StrictModel, format_validation_error
+from vinelpr.errors import ConfigError
+
+__all__ = [
+    "EXPERIMENT_KINDS",
+    "CommonSpec",
+    "ExperimentSpec",
+    "MethodSpec",
+    "RerankSettings",
+    "ScaleSpec",
+    "SimulateSpec",
+    "available_experiments",
+    "load_common",
+    "load_experiment",
+]
+
+ExperimentKind = Literal[
+    "fusion_ablation",
+    "cross_sensor",
+    "rerank_ablation",
+    "blt_rerank",
+    "compute",
+    "cross_season",
+    "final",
+    "suite",
+]
+EXPERIMENT_KINDS: tuple[str, ...] = ExperimentKind.__args__  # type: ignore[attr-defined]
+DatasetKind = Literal["tempo_vine", "blt"]
+
+
+class MethodSpec(StrictModel):
+    """A learned method: its display label and base training configuration (a path
+    relative to the experiments folder)."""
+
+    label: str
+    config: Path
+
+
+class SimulateSpec(StrictModel):
+    """The simulated dataset a scale uses when no data folder is given.
+
+    ``preset``: a simulator preset; ``campaigns``: a subset of campaign (or session)
+    ids; ``set``: simulator configuration overrides (``trajectory.scan_spacing_m=4``).
+    """
+
+    preset: str
+    campaigns: list[str] | None = None
+    set: list[str] = Field(default_factory=list)
+
+
+class RerankSettings(StrictModel):
+    """How re-ranking heads are trained (METHOD.md section 5)."""
+
+    epochs: int = Field(25, ge=1)
+    k: int = Field(25, ge=1)
+    batch_size: int = Field(1024, ge=1)
+    lr: float = Field(1e-3, gt=0.0)
+
+
+class ScaleSpec(StrictModel):
+    """Sizes of one scale: training overrides for every method and per method, the
+    simulated datasets, re-ranking training and the number of scans timed."""
+
+    simulate: SimulateSpec
+    simulate_blt: SimulateSpec
+    train: list[str] = Field(default_factory=list)
+    methods: dict[str, list[str]] = Field(default_factory=dict)
+    rerank: RerankSettings = Field(default_factory=RerankSettings)
+    latency_scans: int = Field(16, ge=1)
+
+
+class CommonSpec(StrictModel):
+    """``common.yaml``: methods, per-dataset overrides and scales."""
+
+    methods: dict[str, MethodSpec]
+    datasets: dict[DatasetKind, list[str]] = Field(default_factory=dict)
+    scales: dict[str, ScaleSpec]
+    folder: Path = Path(".")
+
+    def method(self, name: str) -> MethodSpec:
+        """The method called ``name`` (ConfigError naming the known ones)."""
+        if name not in self.methods:
+            raise ConfigError(f"unknown method {name!r}; known: {sorted(self.methods)}")
+        return self.methods[name]
+
+    def scale(self, name: str) -> ScaleSpec:
+        """The scale called ``name`` (ConfigError naming the known ones)."""
+        if name not in self.scales:
+            raise ConfigError(f"unknown scale {name!r}; known: {sorted(self.scales)}")
+        return self.scales[name]
+
+    def method_config(self, name: str) -> Path:
+        """Absolute path of a method's base training configuration."""
+        return (self.folder / self.method(name).config).resolve()
+
+
+class ExperimentSpec(StrictModel):
+    """One experiment (one table or figure of the paper).
+
+    Fields a kind does not use are ignored by it; the defaults are the paper's.
+    ``stages``: None means every stage. ``cross_sensor``: (train, test) sensor pairs.
+    ``rerank_inputs``: the head input sets compared (an empty list = no re-ranking).
+    ``include``: the experiments a ``suite`` runs, in order.
+    """
+
+    name: str
+    title: str
+    kind: ExperimentKind
+    description: str = ""
+    dataset: DatasetKind = "tempo_vine"
+    protocol: Literal["tempo_vine", "zones"] = "tempo_vine"
+    methods: list[str] = Field(default_factory=lambda: ["minkunext_vine"])
+    sensors: list[str] = Field(default_factory=lambda: ["livox", "velodyne", "fused"])
+    stages: list[str] | None = None
+    cross_sensor: list[tuple[str, str]] = Field(default_factory=list)
+    rerank_inputs: list[list[str]] = Field(default_factory=list)
+    variants: list[Literal["model_transfer", "map_transfer"]] = Field(
+        default_factory=lambda: ["model_transfer", "map_transfer"]
+    )
+    handcrafted: list[Literal["scancontext"]] = Field(default_factory=list)
+    include: list[str] = Field(default_factory=list)
+    folder: Path = Path(".")
+
+    @model_validator(mode="after")
+    def _check(self) -> ExperimentSpec:
+        if self.kind == "suite" and not self.include:
+            raise ValueError("a suite needs `include`: the experiments it runs")
+        for inputs in self.rerank_inputs:
+            if not {"q", "d"} <= set(inputs) or not set(inputs) <= {"q", "d", "q*d", "q-d"}:
+                raise ValueError(f"rerank_inputs {inputs}: q and d plus any of q*d, q-d")
+        return self
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"experiment file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} must hold a mapping at the top level")
+    return data
+
+
+def _validate(model: type[StrictModel], data: dict[str, Any], path: Path) -> Any:
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(f"{path}: {format_validation_error(exc)}") from None
+
+
+def available_experiments(folder: str | Path) -> list[str]:
+    """Names of the experiment files in ``folder`` (``common.yaml`` excluded)."""
+    base = Path(folder)
+    return sorted(p.stem for p in base.glob("*.yaml") if p.stem != "common")
+
+
+def load_experiment(name_or_path: str | Path, folder: str | Path | None = None) -> ExperimentSpec:
+    """An experiment by name (``folder/<name>.yaml``) or by path to its YAML file.
+
+    The file's ``name`` must match its file name, so reports and caches never mix
+    two experiments.
+    """
+    candidate = Path(name_or_path)
+    if candidate.suffix in (".yaml", ".yml"):
+        path = candidate
+    else:
+        base = Path(folder) if folder is not None else Path("configs") / "experiments"
+        path = base / f"{name_or_path}.yaml"
+        if not path.is_file():
+            known = available_experiments(base) if base.is_dir() else []
+            where = f"known: {', '.join(known)}" if known else f"{base} does not exist"
+            raise ConfigError(
+                f"no experiment {str(name_or_path)!r} in {base} ({where}); run from the "
+                "repository root or pass --experiments DIR"
+            )
+    data = _read_yaml(path)
+    data.setdefault("folder", str(path.parent.resolve()))
+    spec = _validate(ExperimentSpec, data, path)
+    if spec.name != path.stem:
+        raise ConfigError(f"{path}: name {spec.name!r} differs from the file name {path.stem!r}")
+    return spec
+
+
+def load_common(folder: str | Path) -> CommonSpec:
+    """``common.yaml`` of an experiments folder."""
+    path = Path(folder) / "common.yaml"
+    data = _read_yaml(path)
+    data.setdefault("folder", str(path.parent.resolve()))
+    return _validate(CommonSpec, data, path)
