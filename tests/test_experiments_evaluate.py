@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -98,6 +99,29 @@ def test_descriptors_are_cached_and_match_a_fresh_pass(trained_run: Path) -> Non
 
     np.testing.assert_array_equal(first, cached)
     np.testing.assert_allclose(describe_manifest(loaded.describer, manifest), first, atol=1e-6)
+
+
+def test_a_described_subset_is_assembled_from_the_cache(
+    trained_run: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    loaded = load_run(trained_run)
+    manifest = load_scans(loaded.config).where(run="run2")
+    whole = describe_cached(loaded, manifest)
+    rows = np.arange(len(manifest))[::-2]  # another order, every other scan
+
+    def no_forward(*_args: object, **_kwargs: object) -> np.ndarray:
+        raise AssertionError("the subset should come from the cache")
+
+    monkeypatch.setattr("vinelpr.models.describe_manifest", no_forward)
+    np.testing.assert_array_equal(describe_cached(loaded, manifest.select(rows)), whole[rows])
+    # another checkpoint (here: the same file, modified later) never reuses them
+    stat = loaded.checkpoint.stat()
+    os.utime(loaded.checkpoint, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+    try:
+        with pytest.raises(AssertionError, match="from the cache"):
+            describe_cached(loaded, manifest.select(rows))
+    finally:
+        os.utime(loaded.checkpoint, ns=(stat.st_atime_ns, stat.st_mtime_ns))
 
 
 def test_bad_run_paths_are_clear_errors(tmp_path: Path) -> None:

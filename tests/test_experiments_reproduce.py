@@ -259,3 +259,11 @@ def test_demo_wiring_at_the_tiny_scale(tmp_path: Path) -> None:
         assert shown[4] == f"{float(rerank[(sensor, 'q, d')]['recall_at_1']):.2f}"
     assert (tmp_path / "demo" / "report.md").is_file()
     assert sorted((tmp_path / "demo" / "data").glob("fusion_*.png"))
+    # the localisation map of the fused model, usable as printed
+    bundle = tmp_path / "demo" / "site.vlmap"
+    assert "vinelpr localize" in output and bundle.is_file()
+    from vinelpr.localize import read_bundle
+
+    mapped = read_bundle(bundle)
+    assert mapped.sensor == "fused" and mapped.head is not None
+    assert set(mapped.database.run.tolist()) == {"run1", "run3"}

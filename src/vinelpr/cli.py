@@ -279,6 +279,12 @@ def demo(
 )
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=int, default=2, show_default=True)
+@click.option(
+    "--device",
+    default="cpu",
+    show_default=True,
+    help="Device for describing scans and training heads (cpu, cuda, cuda:N).",
+)
 @_friendly_errors
 def reproduce(
     experiment: str,
@@ -290,6 +296,7 @@ def reproduce(
     experiments_dir: Path | None,
     seed: int,
     threads: int,
+    device: str,
 ) -> None:
     """Reproduce a table or figure of the paper (EXPERIMENT: a name in configs/experiments,
     e.g. fusion-ablation, cross-sensor, rerank-ablation, blt-rerank, compute,
@@ -310,6 +317,7 @@ def reproduce(
         experiments_dir=experiments_dir,
         seed=seed,
         threads=threads,
+        device=device,
         command=" ".join(words),
         echo=click.echo,
     )

@@ -6,7 +6,9 @@
 4. train MinkUNeXt-VINE on Livox, Velodyne and the fused cloud, and a (q, d)
    re-ranking head for each (the ``demo`` experiment of ``configs/experiments``);
 5. evaluate run2 against run1 + run3 per campaign, without and with re-ranking;
-6. print the sensor x re-ranking table and where the report is.
+6. print the sensor x re-ranking table and where the report is;
+7. write a localisation map (``site.vlmap``: the fused model, its head and run1 + run3)
+   for ``vinelpr localize``.
 
 Everything is cached in the output folder, so a second run only re-prints.
 """
@@ -17,7 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from vinelpr.experiments.reproduce import ReproduceResult, reproduce
+from vinelpr.experiments.reproduce import ReproduceResult, reproduce, shown_path
+from vinelpr.experiments.workspace import Workspace
 
 __all__ = ["DemoResult", "demo_table", "run_demo"]
 
@@ -30,15 +33,17 @@ _PLAN = (
     ("train MinkUNeXt-VINE on livox, velodyne, fused", "about 2-3 min each"),
     ("train the three re-ranking heads", "about 10 s each"),
     ("describe and evaluate", "about 1-2 min"),
+    ("write the localisation map site.vlmap", "about 10 s"),
 )
 
 
 @dataclass(frozen=True)
 class DemoResult:
-    """The demo's table (as text), report and reproduction result."""
+    """The demo's table (as text), report, map bundle and reproduction result."""
 
     table: str
     report: Path
+    map_bundle: Path
     result: ReproduceResult
 
 
@@ -68,7 +73,6 @@ def run_demo(
     """Run the demo into ``out`` (dataset in ``out/data`` unless ``data`` is given)."""
     from vinelpr.datasets import format_summary, load_dataset, summarize
     from vinelpr.experiments.spec import load_common, load_experiment
-    from vinelpr.experiments.workspace import Workspace
     from vinelpr.utils import set_num_threads
 
     set_num_threads(threads)
@@ -118,4 +122,30 @@ def run_demo(
     echo(table)
     echo("")
     echo(f"report: {result.report}")
-    return DemoResult(table, result.report, result)
+    bundle = _write_map(ws, root, Path(out) / "site.vlmap", echo)
+    results_csv = Path(out) / "localize" / "results.csv"
+    echo(f"localisation map: {shown_path(bundle)}; try")
+    echo(
+        f"  vinelpr localize {shown_path(bundle)} --source {shown_path(_example_run(root))} "
+        f"--out {shown_path(results_csv)}"
+    )
+    return DemoResult(table, result.report, bundle, result)
+
+
+def _write_map(ws: Workspace, root: Path, target: Path, echo: Echo) -> Path:
+    """The fused model's map of run1 + run3 with its (q, d) head (kept when present)."""
+    from vinelpr.localize import build_map
+
+    run_dir = ws.model("minkunext_vine", "fused")
+    head = ws.head(run_dir, ["q", "d"])
+    newest = max(p.stat().st_mtime for p in (run_dir / "done.json", head))
+    if target.is_file() and target.stat().st_mtime >= newest:
+        return target
+    build_map(run_dir, root, runs=["run1", "run3"], rerank_head=head, out=target)
+    return target
+
+
+def _example_run(root: Path) -> Path:
+    """A run2 folder of the demo data to localise (the middle campaign)."""
+    runs = sorted(root.glob("vmd/*/run2_*"))
+    return runs[len(runs) // 2] if runs else root

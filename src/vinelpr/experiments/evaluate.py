@@ -191,29 +191,61 @@ def describe_cached(
 
     The cache key covers the checkpoint (size and modification time) and the scan
     paths, so a retrained model or another selection never reuses stale descriptors.
+    A selection whose scans were all described before (say, the map runs of an
+    evaluated dataset) is assembled from the earlier caches of the same checkpoint.
     """
     from vinelpr.models import describe_manifest
 
     stat = loaded.checkpoint.stat()
-    digest = hashlib.sha256()
-    digest.update(f"{loaded.checkpoint.name}:{stat.st_size}:{stat.st_mtime_ns}".encode())
-    for path in manifest.column("path").tolist():
-        digest.update(str(path).encode("utf-8") + b"\0")
-    cache = loaded.run_dir / "descriptors" / f"{digest.hexdigest()[:20]}.npz"
-    if cache.is_file():
-        try:
-            with np.load(cache, allow_pickle=False) as data:
-                descriptors = data["descriptors"]
-            if descriptors.shape[0] == len(manifest):
-                return descriptors
-        except (OSError, ValueError, KeyError, EOFError):
-            pass
+    stamp = f"{loaded.checkpoint.name}:{stat.st_size}:{stat.st_mtime_ns}"
+    paths = [str(path) for path in manifest.column("path").tolist()]
+    digest = hashlib.sha256(stamp.encode())
+    for path in paths:
+        digest.update(path.encode("utf-8") + b"\0")
+    folder = loaded.run_dir / "descriptors"
+    cache = folder / f"{digest.hexdigest()[:20]}.npz"
+    found = _read_descriptor_cache(cache, len(paths))
+    if found is None:
+        found = _assemble_from_caches(folder, stamp, paths)
+    if found is not None:
+        return found
     if echo is not None:
         echo(f"describing {len(manifest)} scans with {loaded.checkpoint} ...")
     descriptors = describe_manifest(loaded.describer, manifest, progress=progress)
     with atomic_path(cache) as tmp:
-        np.savez(tmp, descriptors=descriptors)
+        np.savez(tmp, descriptors=descriptors, paths=np.asarray(paths), stamp=np.asarray(stamp))
     return descriptors
+
+
+def _read_descriptor_cache(cache: Path, rows: int) -> np.ndarray | None:
+    if not cache.is_file():
+        return None
+    try:
+        with np.load(cache, allow_pickle=False) as data:
+            descriptors = data["descriptors"]
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+    return descriptors if descriptors.shape[0] == rows else None
+
+
+def _assemble_from_caches(folder: Path, stamp: str, paths: list[str]) -> np.ndarray | None:
+    """Rows of ``paths`` gathered from the caches of checkpoint ``stamp`` (None if any is
+    missing)."""
+    if not folder.is_dir() or not paths:
+        return None
+    for candidate in sorted(folder.glob("*.npz")):
+        try:
+            with np.load(candidate, allow_pickle=False) as data:
+                if "stamp" not in data or str(data["stamp"]) != stamp:
+                    continue
+                row_of = {str(p): i for i, p in enumerate(data["paths"].tolist())}
+                rows = [row_of.get(p, -1) for p in paths]
+                if min(rows) < 0:
+                    continue
+                return data["descriptors"][np.asarray(rows)]
+        except (OSError, ValueError, KeyError, EOFError):
+            continue
+    return None
 
 
 def evaluate_run(

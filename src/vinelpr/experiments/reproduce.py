@@ -19,7 +19,7 @@ from vinelpr.experiments.report import write_report
 from vinelpr.experiments.spec import ExperimentSpec, load_common, load_experiment
 from vinelpr.experiments.workspace import Workspace
 
-__all__ = ["ReproduceResult", "reproduce"]
+__all__ = ["ReproduceResult", "reproduce", "shown_path"]
 
 Echo = Callable[[str], None]
 
@@ -62,6 +62,17 @@ def _machine(threads: int) -> str:
     )
 
 
+def shown_path(path: Path | str | None) -> str:
+    """A path as the report shows it: relative to the working folder when inside it."""
+    if path is None:
+        return "-"
+    resolved = Path(path).resolve()
+    try:
+        return str(resolved.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(resolved)
+
+
 def _data_origin(ws: Workspace, given: dict[str, Path | None], kinds: set[str]) -> str:
     parts = []
     for kind in sorted(kinds):
@@ -72,12 +83,12 @@ def _data_origin(ws: Workspace, given: dict[str, Path | None], kinds: set[str]) 
             note = (
                 f" (written by `vinelpr simulate`, not the real {real} data)" if simulated else ""
             )
-            parts.append(f"{kind}: the dataset in {root}{note}")
+            parts.append(f"{kind}: the dataset in {shown_path(root)}{note}")
         else:
             spec = ws.scale.simulate if kind == "tempo_vine" else ws.scale.simulate_blt
             parts.append(
                 f"{kind}: simulated by `vinelpr simulate` (preset {spec.preset}, seed {ws.seed}) "
-                f"in {root}, not the real {real} data"
+                f"in {shown_path(root)}, not the real {real} data"
             )
     return "; ".join(parts)
 
@@ -98,6 +109,7 @@ def reproduce(
     experiments_dir: Path | None = None,
     seed: int = 0,
     threads: int = 2,
+    device: str = "cpu",
     progress: bool = True,
     command: str = "",
     echo: Echo = print,
@@ -108,6 +120,8 @@ def reproduce(
     ``data`` / ``blt_data``: TEMPO-VINE-like and BLT-like datasets (simulated at the
     scale's preset into ``out/data/`` when not given or empty). ``models_dir``
     (default ``out/models``) may be shared between reproductions to reuse models.
+    ``device``: where scans are described and heads trained (training follows each
+    config's ``train.device``, ``auto`` by default).
     ``workspace``: continue in an existing one (its folders, data and scale are used).
     """
     from vinelpr.utils import set_num_threads
@@ -134,6 +148,7 @@ def reproduce(
         threads=threads,
         progress=progress,
         echo=echo,
+        device=device,
     )
     results = []
     for index, item in enumerate(specs, 1):

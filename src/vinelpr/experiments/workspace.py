@@ -126,6 +126,7 @@ class Workspace:
     threads: int = 2
     progress: bool = True
     echo: Echo = print
+    device: str = "cpu"
     timings: dict[str, float] = field(default_factory=dict)
     _manifests: dict[Any, Any] = field(default_factory=dict, repr=False)
 
@@ -288,6 +289,7 @@ class Workspace:
             lr=settings.lr,
             seed=self.seed,
             out=target,
+            device=self.device,
             echo=lambda _text: None,
         )
         self._time("rerank", start)
@@ -330,11 +332,11 @@ class Workspace:
         if (folder / "evaluation.json").is_file():
             return EvalRecord.from_folder(label, folder)
         start = time.perf_counter()
-        loaded = load_run(run_dir)
+        loaded = load_run(run_dir, self.device)
         manifest = self._scans(loaded, sensor)
         descriptors = describe_cached(loaded, manifest, progress=self.progress)
         pairs = protocol_pairs(loaded.config, manifest, protocol, stages, map_transfer)
-        rerank = load_head(head) if head is not None else None
+        rerank = load_head(head, self.device) if head is not None else None
         result = evaluate_protocol(manifest, descriptors, pairs, rerank_head=rerank)
         save_evaluation(result, folder)
         atomic_write_text(folder / "key.json", json.dumps(key, indent=2) + "\n")
