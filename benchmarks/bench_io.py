@@ -10,24 +10,14 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 import zlib
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from vinelpr.io import read_cloud, write_cloud
 from vinelpr.io.lzf import lzf_compress, lzf_decompress
-
-
-def best_ms(func: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        func()
-        times.append(time.perf_counter() - start)
-    return 1e3 * min(times)
+from vinelpr.utils import best_of_ms
 
 
 def scan_like(count: int, seed: int = 0) -> np.ndarray:
@@ -103,14 +93,14 @@ def main() -> None:
             header = "x,y,z,intensity"
             np.savetxt(baseline_csv, points, fmt="%.9g", delimiter=",", header=header, comments="")
 
-        write_base = best_ms(savetxt, args.repeat)
-        write_ms = best_ms(lambda: write_cloud(csv_path, points), args.repeat)
+        write_base = best_of_ms(savetxt, args.repeat, warmup=False)
+        write_ms = best_of_ms(lambda: write_cloud(csv_path, points), args.repeat, warmup=False)
         rows.append(("csv write", write_ms, "np.savetxt", write_base))
-        read_base = best_ms(
+        read_base = best_of_ms(
             lambda: np.loadtxt(csv_path, delimiter=",", skiprows=1, dtype=np.float64),
             args.repeat,
         )
-        read_ms = best_ms(lambda: read_cloud(csv_path), args.repeat)
+        read_ms = best_of_ms(lambda: read_cloud(csv_path), args.repeat, warmup=False)
         rows.append(("csv read", read_ms, "np.loadtxt", read_base))
 
         for name, kwargs in [
@@ -127,8 +117,8 @@ def main() -> None:
             def write(path: Path = path, kwargs: dict = kwargs) -> None:
                 write_cloud(path, points, **kwargs)
 
-            write_ms = best_ms(write, args.repeat)
-            read_ms = best_ms(lambda p=path: read_cloud(p), args.repeat)
+            write_ms = best_of_ms(write, args.repeat, warmup=False)
+            read_ms = best_of_ms(lambda p=path: read_cloud(p), args.repeat, warmup=False)
             if name == "scan.bin":
                 bin_write, bin_read = write_ms, read_ms
             rows.append((f"{label} write", write_ms, ".bin write", bin_write))
@@ -139,11 +129,11 @@ def main() -> None:
     raw = np.ascontiguousarray(quantised.astype(np.float32).T).tobytes()
     stream = liblzf_style_compress(raw)
     deflated = zlib.compress(raw, 1)
-    inflate_ms = best_ms(lambda: zlib.decompress(deflated), args.repeat)
-    lzf_ms = best_ms(lambda: lzf_decompress(stream, len(raw)), args.repeat)
+    inflate_ms = best_of_ms(lambda: zlib.decompress(deflated), args.repeat, warmup=False)
+    lzf_ms = best_of_ms(lambda: lzf_decompress(stream, len(raw)), args.repeat, warmup=False)
     rows.append(("lzf decompress", lzf_ms, "zlib (C) inflate", inflate_ms))
-    deflate_ms = best_ms(lambda: zlib.compress(raw, 1), args.repeat)
-    own_ms = best_ms(lambda: lzf_compress(raw), args.repeat)
+    deflate_ms = best_of_ms(lambda: zlib.compress(raw, 1), args.repeat, warmup=False)
+    own_ms = best_of_ms(lambda: lzf_compress(raw), args.repeat, warmup=False)
     rows.append(("lzf compress (runs only)", own_ms, "zlib (C) level 1", deflate_ms))
 
     print(f"{args.points} points, best of {args.repeat}")

@@ -26,25 +26,14 @@ import os
 import statistics
 import sys
 import tempfile
-import time
-from collections.abc import Callable
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 import numpy as np
 
+from vinelpr.utils import best_of_ms
+
 MODEL_NAMES = ("minkunext_vine", "minkunext", "minkloc3dv2", "pointnetvlad")
-
-
-def best_ms(function: Callable[[], object], repeats: int) -> float:
-    """Best of ``repeats`` timed calls after one warm-up call, in milliseconds."""
-    function()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        samples.append((time.perf_counter() - start) * 1e3)
-    return min(samples)
 
 
 # -- scans -------------------------------------------------------------------------------
@@ -130,7 +119,7 @@ def measure_model(name: str, clouds: list[np.ndarray], repeats: int) -> dict[str
     cfg = model.input_config()
     prep, desc, macs, sizes = [], [], [], []
     for cloud in clouds:
-        prep.append(best_ms(lambda c=cloud: preprocess_cloud(c, cfg), repeats))
+        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, cfg), repeats))
         item = preprocess_cloud(cloud, cfg)
         sizes.append(len(item.coords) if item.coords is not None else len(item.points))
 
@@ -138,7 +127,7 @@ def measure_model(name: str, clouds: list[np.ndarray], repeats: int) -> dict[str
             with torch.no_grad():
                 return model(collate_inputs([item]))["global"]
 
-        desc.append(best_ms(forward, repeats))
+        desc.append(best_of_ms(forward, repeats))
         macs.append(count_macs(model, collate_inputs([item])).total)
     return {
         "size": statistics.mean(sizes),
@@ -158,10 +147,10 @@ def measure_scancontext(clouds: list[np.ndarray], repeats: int) -> dict[str, flo
     cfg = sc.input_config()
     prep, desc, sizes, descs = [], [], [], []
     for cloud in clouds:
-        prep.append(best_ms(lambda c=cloud: preprocess_cloud(c, cfg), repeats))
+        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, cfg), repeats))
         points = preprocess_cloud(cloud, cfg).points
         sizes.append(len(points))
-        desc.append(best_ms(lambda p=points: binning.describe(p), repeats))
+        desc.append(best_of_ms(lambda p=points: binning.describe(p), repeats))
         descs.append(binning.describe(points))
     # query cost: ring-key KD-tree over a 1000-scan database, 10 candidates, both searches
     rng = np.random.default_rng(0)
@@ -169,7 +158,7 @@ def measure_scancontext(clouds: list[np.ndarray], repeats: int) -> dict[str, flo
     database = base[rng.integers(0, len(base), 1000)] * rng.uniform(0.8, 1.2, (1000, 1, 1))
     db = sc.build_database(database.astype(np.float32))
     query = {
-        mode: best_ms(lambda m=mode: db.query(base, k=1, search=m), repeats) / len(base)
+        mode: best_of_ms(lambda m=mode: db.query(base, k=1, search=m), repeats) / len(base)
         for mode in ("fast", "full")
     }
     return {

@@ -437,3 +437,17 @@ def test_unreadable_or_empty_scans_are_errors_naming_the_file(tmp_path: Path) ->
         store.normalized(0)
     with pytest.raises(DatasetError, match=r"far\.csv"):
         store.model_input(1)
+
+
+def test_a_single_sequence_trains_without_validation_and_says_so(corridor: Path) -> None:
+    from vinelpr.training import prepare_data
+
+    one = prepare_data(
+        make_config(corridor, Path("unused"), "x", "selection.runs=[run1]",
+                    "selection.campaigns=['01']")
+    )  # fmt: skip
+    assert one.validation is None
+    assert any("validation: off" in note for note in one.notes)
+    assert len(one.train.unique("run")) == 1
+    two = prepare_data(make_config(corridor, Path("unused"), "x", "selection.campaigns=['01']"))
+    assert two.validation is not None and len(two.validation.unique("run")) == 2

@@ -5,7 +5,8 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 
@@ -67,3 +68,16 @@ def set_num_threads(num_threads: int | None) -> int:
     if num_threads is not None and num_threads >= 1:
         torch.set_num_threads(int(num_threads))
     return torch.get_num_threads()
+
+
+def best_of_ms(function: Callable[[], object], repeats: int = 3, warmup: bool = True) -> float:
+    """The fastest of ``repeats`` timed calls of ``function`` (after one untimed warm-up
+    call unless ``warmup`` is False), in milliseconds."""
+    if warmup:
+        function()
+    samples = []
+    for _ in range(max(1, repeats)):
+        start = time.perf_counter()
+        function()
+        samples.append((time.perf_counter() - start) * 1e3)
+    return min(samples)

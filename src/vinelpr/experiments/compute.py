@@ -8,8 +8,7 @@ of three batch-1 forwards in eval mode, on the workspace's threads.
 from __future__ import annotations
 
 import statistics
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,18 +16,9 @@ import numpy as np
 
 from vinelpr.experiments.paper import PAPER_HEADS
 from vinelpr.experiments.tables import ValueTable
+from vinelpr.utils import best_of_ms
 
 __all__ = ["backbone_costs", "head_costs", "sample_scans"]
-
-
-def _best_ms(function: Callable[[], object], repeats: int = 3) -> float:
-    function()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        samples.append((time.perf_counter() - start) * 1e3)
-    return min(samples)
 
 
 def sample_scans(root: Path, sensor: str, count: int) -> list[np.ndarray]:
@@ -50,14 +40,14 @@ def _measure(model: Any, input_config: Any, scans: Sequence[np.ndarray]) -> dict
     model.eval()
     prep, forward, macs = [], [], []
     for cloud in scans:
-        prep.append(_best_ms(lambda c=cloud: preprocess_cloud(c, input_config)))
+        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, input_config)))
         item = preprocess_cloud(cloud, input_config)
 
         def run(item: Any = item) -> Any:
             with torch.no_grad():
                 return model(collate_inputs([item]))["global"]
 
-        forward.append(_best_ms(run))
+        forward.append(best_of_ms(run))
         macs.append(count_macs(model, collate_inputs([item])).total)
     return {
         "preprocess_ms": statistics.median(prep),
@@ -104,9 +94,9 @@ def backbone_costs(ws: Any, spec: Any, scans: Sequence[np.ndarray], sensor: str)
 
         sc = ScanContext()
         cfg = sc.input_config()
-        prep = [_best_ms(lambda c=c: preprocess_cloud(c, cfg)) for c in scans]
+        prep = [best_of_ms(lambda c=c: preprocess_cloud(c, cfg)) for c in scans]
         points = [preprocess_cloud(c, cfg).points for c in scans]
-        desc = [_best_ms(lambda p=p: sc.describe(p)) for p in points]
+        desc = [best_of_ms(lambda p=p: sc.describe(p)) for p in points]
         rings, sectors = sc.shape
         table.rows.append(
             {"method": "Scan Context", "size": "full", "parameters": 0,
@@ -148,7 +138,7 @@ def head_costs(
         linears = [m for m in head.modules() if isinstance(m, torch.nn.Linear)]
         macs = sum(m.in_features * m.out_features for m in linears)
         params = sum(p.numel() for p in head.parameters())
-        ms = _best_ms(lambda h=head: h.score_candidates(query, candidates), repeats=20)
+        ms = best_of_ms(lambda h=head: h.score_candidates(query, candidates), repeats=20)
         name = ", ".join(inputs)
         paper = PAPER_HEADS.get(name, (None, None, None))
         table.rows.append(

@@ -186,7 +186,14 @@ def prepare_data(config: TrainingRunConfig) -> TrainingData:
     manifest = resample_by_distance(manifest, config.data.resample_distance)
     notes = [f"{len(manifest)} {config.selection.sensor} scans selected"]
     validation = centres = None
-    if config.validation.enabled:
+    sequences_selected = len(manifest.group_ids(SEQUENCE_COLUMNS)[1])
+    if config.validation.enabled and sequences_selected < 2:
+        # retrieval validation needs a second traversal of the same place
+        notes.append(
+            "validation: off, the selection holds one sequence (validation needs two: "
+            "other runs or campaigns); best.pt is the newest epoch"
+        )
+    elif config.validation.enabled:
         val = config.validation
         centres = default_zone_centres(manifest, num_zones=val.zones, radius=val.zone_radius)
         inside = zone_mask(manifest.positions(), centres, val.zone_radius)
