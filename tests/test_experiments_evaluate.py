@@ -124,6 +124,40 @@ def test_a_described_subset_is_assembled_from_the_cache(
         os.utime(loaded.checkpoint, ns=(stat.st_atime_ns, stat.st_mtime_ns))
 
 
+def test_a_single_run_selection_mines_its_head_on_every_stage(
+    trained_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import dataclasses
+
+    from vinelpr.experiments import evaluate as evaluation
+
+    data = make_fixture_dataset(
+        tmp_path / "data",
+        campaigns={"02": ("2025-03-15", "early_growth"), "05": ("2025-06-25", "flowering")},
+        row_length=20.0,
+        sensors=("livox",),
+    )
+    loaded = load_run(trained_run)
+    selection = loaded.config.selection.model_copy(
+        update={"runs": ["run1"], "stages": ["early_growth"]}
+    )
+    config = loaded.config.model_copy(update={"selection": selection})
+    narrowed = dataclasses.replace(loaded, config=config)
+    monkeypatch.setattr(evaluation, "load_run", lambda *_args, **_kwargs: narrowed)
+    manifest = load_scans(config, data)
+    assert len(evaluation.training_scans(config, manifest).unique("campaign")) == 1
+    said: list[str] = []
+    head = evaluation.train_run_rerank_head(
+        trained_run, data_root=data, epochs=1, out=tmp_path / "head.pt", echo=said.append
+    )
+    report = json.loads(head.with_suffix(".json").read_text())
+    assert report["mined_on"].startswith("the training runs of every stage")
+    assert any("mining on the training runs of every stage" in line for line in said)
+    assert report["class_balance"]["queries"] == len(
+        evaluation.training_scans(config, manifest, every_stage=True)
+    )
+
+
 def test_bad_run_paths_are_clear_errors(tmp_path: Path) -> None:
     result = CliRunner().invoke(main, ["evaluate", str(tmp_path / "missing")])
     assert result.exit_code == 1 and "not found" in result.output

@@ -166,9 +166,10 @@ def protocol_pairs(
     return evaluation_pairs(manifest, protocol)
 
 
-def training_scans(config: object, manifest):
+def training_scans(config: object, manifest, every_stage: bool = False):
     """The rows of ``manifest`` (already one sensor, resampled) that the run trained on:
-    its split (training runs, or outside the test zones) and stage/campaign/site choice."""
+    its split (training runs, or outside the test zones) and stage/campaign/site choice.
+    ``every_stage``: the split's training scans of every stage and campaign instead."""
     from vinelpr.datasets.splits import zone_mask
 
     sel = config.selection  # type: ignore[attr-defined]
@@ -178,10 +179,19 @@ def training_scans(config: object, manifest):
     elif sel.split == "zones":
         inside = zone_mask(chosen.positions(), test_zone_centres(config), sel.test_zone_radius)
         chosen = chosen.select(~inside)
-    for column, values in (("site", sel.sites), ("stage", sel.stages), ("campaign", sel.campaigns)):
+    choices = [("site", sel.sites)]
+    if not every_stage:
+        choices += [("stage", sel.stages), ("campaign", sel.campaigns)]
+    for column, values in choices:
         if values is not None:
             chosen = chosen.where(**{column: list(values)})
     return chosen
+
+
+def _sequence_count(manifest) -> int:
+    from vinelpr.datasets.manifest import SEQUENCE_COLUMNS
+
+    return len(manifest.group_ids(SEQUENCE_COLUMNS)[1]) if len(manifest) else 0
 
 
 def describe_cached(
@@ -300,6 +310,15 @@ def train_run_rerank_head(
     train = training_scans(loaded.config, manifest)
     if not len(train):
         raise ConfigError("no training scans of the run to mine re-ranking candidates from")
+    scope = "the run's training scans"
+    if _sequence_count(train) < 2:
+        # a query never mines its own run: one training run (a stage with run1 only)
+        # borrows the training runs of the other stages, never a test run
+        wider = training_scans(loaded.config, manifest, every_stage=True)
+        if _sequence_count(wider) >= 2:
+            train = wider
+            scope = "the training runs of every stage (the run's own selection holds one run)"
+            echo(f"mining on {scope}")
     # the whole scan set is described once and shared with `evaluate` (same cache entry)
     descriptors = describe_cached(loaded, manifest, echo)[manifest_rows(manifest, train)]
     config = RerankTrainConfig(
@@ -317,7 +336,8 @@ def train_run_rerank_head(
     name = "rerank_" + "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
     target = out or loaded.run_dir / f"{name}.pt"
     save_head(target, head)
-    atomic_write_text(target.with_suffix(".json"), json.dumps(report.to_dict(), indent=2) + "\n")
+    summary = {**report.to_dict(), "mined_on": scope}
+    atomic_write_text(target.with_suffix(".json"), json.dumps(summary, indent=2) + "\n")
     echo(report.summary())
     echo(f"re-ranking head saved to {target}")
     return target
