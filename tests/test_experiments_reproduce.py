@@ -221,6 +221,9 @@ def test_second_run_reuses_everything_and_resumes_an_unfinished_model(reproduced
     assert not any(m.startswith("training") for m in messages)
     assert (models[0] / "done.json").is_file()
     assert (again.out / "results.csv").read_text() == before
+    # the context still gives the training time of every model used, reused ones included
+    used = len(list((result.out / "models").iterdir()))
+    assert f"the {used} backbones it uses took" in (again.out / "report.md").read_text()
 
 
 def test_reproduce_cli_errors_name_the_problem(tmp_path: Path) -> None:

@@ -63,7 +63,7 @@ def format_result_table(table: ResultTable, markdown: bool = True) -> str:
         line = [row]
         for column in table.columns:
             cell = table.cells.get((row, column))
-            line.append(_pair(cell.recall_at_1, cell.recall_at_1pct) if cell else "")
+            line.append(_pair(cell.recall_at_1, cell.recall_at_1pct) if cell else "-")
             if has_paper:
                 paper = _pair(cell.paper_recall_at_1, cell.paper_recall_at_1pct) if cell else "-"
                 line.append(paper)

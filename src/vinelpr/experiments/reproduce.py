@@ -7,6 +7,7 @@ their inputs, and the report is rewritten from them at the end of every run.
 
 from __future__ import annotations
 
+import math
 import platform
 import subprocess
 import time
@@ -98,6 +99,17 @@ def _format_seconds(seconds: float) -> str:
     return f"{minutes} min {rest} s" if minutes else f"{rest} s"
 
 
+def _training_time(ws: Workspace) -> str:
+    """The training time of every model the report uses, earlier runs included."""
+    known = [s for s in ws.model_seconds.values() if math.isfinite(s)]
+    if not ws.model_seconds:
+        return ""
+    return (
+        f"; the {len(ws.model_seconds)} backbones it uses took "
+        f"{_format_seconds(sum(known))} to train"
+    )
+
+
 def reproduce(
     experiment: str | Path,
     *,
@@ -165,7 +177,8 @@ def reproduce(
         "machine": _machine(threads),
         "scale": scale,
         "data": _data_origin(ws, given, {s.dataset for s in specs}),
-        "run time": f"{_format_seconds(seconds)} in this run ({timings or 'everything reused'})",
+        "run time": f"{_format_seconds(seconds)} in this run ({timings or 'everything reused'})"
+        + _training_time(ws),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
     report = write_report(results, ws.out, title=f"vinelpr results: {spec.title}", context=context)

@@ -128,6 +128,8 @@ class Workspace:
     echo: Echo = print
     device: str = "cpu"
     timings: dict[str, float] = field(default_factory=dict)
+    #: training seconds of every model used (reused ones: as recorded when trained)
+    model_seconds: dict[str, float] = field(default_factory=dict)
     _manifests: dict[Any, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -246,6 +248,11 @@ class Workspace:
         run_dir = self.models_dir / name
         done = run_dir / "done.json"
         if done.is_file():
+            try:
+                seconds = float(json.loads(done.read_text(encoding="utf-8"))["seconds"])
+            except (OSError, ValueError, KeyError, TypeError):
+                seconds = float("nan")
+            self.model_seconds[name] = seconds
             return run_dir
         config = config.model_copy(
             update={
@@ -259,6 +266,7 @@ class Workspace:
         run_training(config, resume=resume, echo=self._quiet_echo)
         elapsed = time.perf_counter() - start
         self._time("train", start)
+        self.model_seconds[name] = elapsed
         atomic_write_text(
             done,
             json.dumps({"method": method, "sensor": sensor, "stages": stages, "seconds": elapsed})
