@@ -304,7 +304,8 @@ def reproduce(
     from vinelpr.experiments.reproduce import reproduce as run_reproduce
 
     words = ["vinelpr reproduce", experiment, "--scale", scale]
-    for flag, value in (("--data", data), ("--blt-data", blt_data), ("--out", out)):
+    given = (("--data", data), ("--blt-data", blt_data), ("--out", out), ("--models", models_dir))
+    for flag, value in given:
         if value is not None:
             words += [flag, str(value)]
     run_reproduce(
