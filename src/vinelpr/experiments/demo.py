@@ -30,7 +30,7 @@ Echo = Callable[[str], None]
 _PLAN = (
     ("simulate the demo vineyard (2,284 scans)", "about 1-2 min, skipped when present"),
     ("fuse 1,142 Livox/Velodyne pairs", "about 30 s"),
-    ("train MinkUNeXt-VINE on livox, velodyne, fused", "about 2-3 min each"),
+    ("train MinkUNeXt-VINE on livox, velodyne, fused", "about 1.5-2 min each"),
     ("train the three re-ranking heads", "about 10 s each"),
     ("describe and evaluate", "about 1-2 min"),
     ("write the localisation map site.vlmap", "about 10 s"),
@@ -100,7 +100,7 @@ def run_demo(
     echo("")
     echo("heterogeneous early fusion (Livox < 10 m, Velodyne beyond):")
     ws.dataset_root("tempo_vine", need_fused=True)
-    echo(f"fused-cloud pictures: {root}/fusion_<stage>.png")
+    echo(f"fused-cloud pictures: {shown_path(root)}/fusion_<stage>.png")
     echo("")
     result = reproduce(
         spec.name,
@@ -122,7 +122,7 @@ def run_demo(
     echo(table)
     echo("")
     echo(f"report: {result.report}")
-    bundle = _write_map(ws, root, Path(out) / "site.vlmap", echo)
+    bundle = _write_map(ws, root, Path(out) / "site.vlmap")
     results_csv = Path(out) / "localize" / "results.csv"
     echo(f"localisation map: {shown_path(bundle)}; try")
     echo(
@@ -132,7 +132,7 @@ def run_demo(
     return DemoResult(table, result.report, bundle, result)
 
 
-def _write_map(ws: Workspace, root: Path, target: Path, echo: Echo) -> Path:
+def _write_map(ws: Workspace, root: Path, target: Path) -> Path:
     """The fused model's map of run1 + run3 with its (q, d) head (kept when present)."""
     from vinelpr.localize import build_map
 
