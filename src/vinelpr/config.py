@@ -34,6 +34,7 @@ __all__ = [
     "format_validation_error",
     "load_config",
     "parse_override",
+    "read_yaml_mapping",
     "save_config",
     "validate_config",
 ]
@@ -169,21 +170,28 @@ def load_config(
     Raises :class:`ConfigError` for a missing or unreadable file, YAML that is not a
     mapping, an unknown key or a value of the wrong type.
     """
-    data: dict[str, Any] = {}
-    if path is not None:
-        file = Path(path)
-        if not file.is_file():
-            raise ConfigError(f"configuration file not found: {file}")
-        try:
-            loaded = yaml.safe_load(file.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            raise ConfigError(f"cannot read configuration {file}: {exc}") from exc
-        if loaded is None:
-            loaded = {}
-        if not isinstance(loaded, dict):
-            raise ConfigError(f"configuration {file} must be a mapping at the top level")
-        data = loaded
+    data = read_yaml_mapping(path) if path is not None else {}
     return validate_config(apply_overrides(data, overrides), schema)
+
+
+def read_yaml_mapping(path: str | Path, what: str = "configuration") -> dict[str, Any]:
+    """The mapping at the top of a YAML file (an empty file gives ``{}``).
+
+    Raises :class:`ConfigError` naming ``what`` the file is for a missing or unreadable
+    file and for YAML that is not a mapping.
+    """
+    file = Path(path)
+    if not file.is_file():
+        raise ConfigError(f"{what} file not found: {file}")
+    try:
+        loaded = yaml.safe_load(file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"cannot read {what} {file}: {exc}") from exc
+    if loaded is None:
+        return {}
+    if not isinstance(loaded, dict):
+        raise ConfigError(f"{what} {file} must be a mapping at the top level")
+    return loaded
 
 
 def config_to_dict(config: BaseModel) -> dict[str, Any]:

@@ -12,10 +12,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import Field, ValidationError, model_validator
 
-from vinelpr.config import StrictModel, format_validation_error
+from vinelpr.config import StrictModel, format_validation_error, read_yaml_mapping
 from vinelpr.errors import ConfigError
 
 __all__ = [
@@ -148,18 +147,6 @@ class ExperimentSpec(StrictModel):
         return self
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise ConfigError(f"experiment file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read {path}: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path} must hold a mapping at the top level")
-    return data
-
-
 def _validate(model: type[StrictModel], data: dict[str, Any], path: Path) -> Any:
     try:
         return model.model_validate(data)
@@ -192,7 +179,7 @@ def load_experiment(name_or_path: str | Path, folder: str | Path | None = None) 
                 f"no experiment {str(name_or_path)!r} in {base} ({where}); run from the "
                 "repository root or pass --experiments DIR"
             )
-    data = _read_yaml(path)
+    data = read_yaml_mapping(path, "experiment")
     data.setdefault("folder", str(path.parent.resolve()))
     spec = _validate(ExperimentSpec, data, path)
     if spec.name != path.stem:
@@ -203,6 +190,6 @@ def load_experiment(name_or_path: str | Path, folder: str | Path | None = None) 
 def load_common(folder: str | Path) -> CommonSpec:
     """``common.yaml`` of an experiments folder."""
     path = Path(folder) / "common.yaml"
-    data = _read_yaml(path)
+    data = read_yaml_mapping(path, "experiment")
     data.setdefault("folder", str(path.parent.resolve()))
     return _validate(CommonSpec, data, path)
