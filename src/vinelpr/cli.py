@@ -183,6 +183,15 @@ def import_bag(
     click.echo(str(report))
 
 
+experiments_dir_option = click.option(
+    "--experiments",
+    "experiments_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="Experiments folder (default: configs/experiments).",
+)
+
+
 @main.command()
 @click.option(
     "--out",
@@ -207,13 +216,7 @@ def import_bag(
     help="Scale of configs/experiments/common.yaml (tiny: a smoke test in about a minute).",
 )
 @click.option("--threads", type=int, default=2, show_default=True)
-@click.option(
-    "--experiments",
-    "experiments_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Experiments folder (default: configs/experiments).",
-)
+@experiments_dir_option
 @_friendly_errors
 def demo(
     out: Path,
@@ -270,13 +273,7 @@ def demo(
     default=None,
     help="Trained-model store, shareable between outputs (default: OUT/models).",
 )
-@click.option(
-    "--experiments",
-    "experiments_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Experiments folder (default: configs/experiments).",
-)
+@experiments_dir_option
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=int, default=2, show_default=True)
 @click.option(
