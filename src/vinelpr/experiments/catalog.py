@@ -74,6 +74,30 @@ def _compare(better: str, worse: str, a: float, b: float) -> str:
     return f"{better} {a:.2f} vs {worse} {b:.2f}: {verdict}"
 
 
+def _fusion_claim(table: ResultTable, label: str, sensors: Sequence[str]) -> str | None:
+    """Whether ``label``'s fused cell beats its best single-sensor cell (R@1), or None
+    when the table lacks either."""
+    fused = table.cells.get((label, "fused"))
+    singles = [
+        table.cells[(label, s)] for s in sensors if s != "fused" and (label, s) in table.cells
+    ]
+    if fused is None or not singles:
+        return None
+    best = max(c.recall_at_1 for c in singles)
+    return f"fusion beats the best single sensor ({label}, R@1): " + _compare(
+        "fused", "best single", fused.recall_at_1, best
+    )
+
+
+def _rerank_curves(records: dict[str, EvalRecord]) -> dict[str, list[float]]:
+    """Recall@N curves of a re-ranking row: ``none`` and every head that re-ranked."""
+    curves = {"none": records["none"].curve}
+    for name, record in records.items():
+        if record.rerank_curve is not None:
+            curves[name] = record.rerank_curve
+    return curves
+
+
 # -- fusion ablation ---------------------------------------------------------------------
 
 
@@ -95,14 +119,9 @@ def fusion_ablation(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
                 curves[f"{label} {sensor}"] = record.curve
                 if sensor == "fused":
                     result.sources.append((record.folder, f"{label}, fused"))
-        fused = table.cells.get((label, "fused"))
-        singles = [table.cells[(label, s)] for s in spec.sensors if s != "fused"]
-        if fused is not None and singles:
-            best = max(c.recall_at_1 for c in singles)
-            result.claims.append(
-                f"fusion beats the best single sensor ({label}, R@1): "
-                + _compare("fused", "best single", fused.recall_at_1, best)
-            )
+        claim = _fusion_claim(table, label, spec.sensors)
+        if claim is not None:
+            result.claims.append(claim)
     table.notes.append(f"trained and tested on {_stage_tag(spec.stages)}")
     result.tables.append(table)
     result.curves["fusion_ablation_recall"] = curves
@@ -211,11 +230,7 @@ def rerank_ablation(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
             row = f"{stage} / {sensor}"
             records = _rerank_rows(ws, spec, table, "rerank_ablation", row, run, sensor, [stage])
             if sensor == "fused":
-                curves = {"none": records["none"].curve}
-                for name, record in records.items():
-                    if record.rerank_curve is not None:
-                        curves[name] = record.rerank_curve
-                result.curves[f"rerank_{stage}_fused"] = curves
+                result.curves[f"rerank_{stage}_fused"] = _rerank_curves(records)
     table.notes.append(
         "each row: MinkUNeXt-VINE trained on that stage and sensor; heads on its training scans"
     )
@@ -241,11 +256,7 @@ def blt_rerank(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
                 dataset=spec.dataset, protocol=spec.protocol,
             )  # fmt: skip
             result.sources.append((records["none"].folder, f"{row}, {sensor}, BLT zones"))
-            curves = {"none": records["none"].curve}
-            for name, record in records.items():
-                if record.rerank_curve is not None:
-                    curves[name] = record.rerank_curve
-            result.curves["blt_recall"] = curves
+            result.curves["blt_recall"] = _rerank_curves(records)
     table.notes.append(f"sensor {', '.join(spec.sensors)}; test zones of the BLT protocol")
     result.tables.append(table)
     _rerank_claims(result, table)
@@ -337,18 +348,9 @@ def final(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
     if rerank.cells:
         result.tables.append(rerank)
         _rerank_claims(result, rerank)
-    vine = _label(ws, VINE)
-    fused = table.cells.get((vine, "fused"))
-    singles = [
-        table.cells[(vine, s)] for s in spec.sensors if s != "fused" and (vine, s) in table.cells
-    ]
-    if fused is not None and singles:
-        result.claims.append(
-            "fusion beats the best single sensor (MinkUNeXt-VINE, R@1): "
-            + _compare(
-                "fused", "best single", fused.recall_at_1, max(c.recall_at_1 for c in singles)
-            )
-        )
+    claim = _fusion_claim(table, _label(ws, VINE), spec.sensors)
+    if claim is not None:
+        result.claims.append(claim)
     result.curves["final_recall"] = curves
     return result
 
