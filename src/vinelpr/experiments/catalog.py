@@ -232,7 +232,8 @@ def rerank_ablation(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
             if sensor == "fused":
                 result.curves[f"rerank_{stage}_fused"] = _rerank_curves(records)
     table.notes.append(
-        "each row: MinkUNeXt-VINE trained on that stage and sensor; heads on its training scans"
+        "each row: MinkUNeXt-VINE trained on that stage and sensor; heads mined on its "
+        "training scans (on every stage's training runs where the stage has one run)"
     )
     result.tables.append(table)
     _rerank_claims(result, table)
