@@ -81,3 +81,10 @@ def best_of_ms(function: Callable[[], object], repeats: int = 3, warmup: bool = 
         function()
         samples.append((time.perf_counter() - start) * 1e3)
     return min(samples)
+
+
+def file_stamp(path: str | os.PathLike[str]) -> str:
+    """``name:size:mtime_ns`` of a file: changes whenever the file is rewritten."""
+    file = Path(path)
+    stat = file.stat()
+    return f"{file.name}:{stat.st_size}:{stat.st_mtime_ns}"

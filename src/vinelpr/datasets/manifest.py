@@ -292,6 +292,10 @@ class Manifest:
         keys = [self.column(name) for name in reversed(tuple(by))]
         return self.select(np.lexsort(keys) if keys else np.arange(len(self)))
 
+    def num_sequences(self) -> int:
+        """How many sequences (distinct dataset, site, campaign, run and sensor) it holds."""
+        return len(self.group_ids(SEQUENCE_COLUMNS)[1])
+
     def group_ids(self, by: Sequence[str] = SEQUENCE_COLUMNS) -> tuple[np.ndarray, list[tuple]]:
         """Per-row group index and the sorted list of distinct keys of the columns ``by``."""
         if len(self) == 0:

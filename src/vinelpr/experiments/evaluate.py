@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from vinelpr.errors import ConfigError
-from vinelpr.utils import atomic_path, atomic_write_text
+from vinelpr.utils import atomic_path, atomic_write_text, file_stamp
 
 __all__ = [
     "PROTOCOLS",
@@ -188,12 +188,6 @@ def training_scans(config: object, manifest, every_stage: bool = False):
     return chosen
 
 
-def _sequence_count(manifest) -> int:
-    from vinelpr.datasets.manifest import SEQUENCE_COLUMNS
-
-    return len(manifest.group_ids(SEQUENCE_COLUMNS)[1]) if len(manifest) else 0
-
-
 def describe_cached(
     loaded: LoadedRun, manifest, echo: Echo | None = None, progress: bool = False
 ) -> np.ndarray:
@@ -206,8 +200,7 @@ def describe_cached(
     """
     from vinelpr.models import describe_manifest
 
-    stat = loaded.checkpoint.stat()
-    stamp = f"{loaded.checkpoint.name}:{stat.st_size}:{stat.st_mtime_ns}"
+    stamp = file_stamp(loaded.checkpoint)
     paths = [str(path) for path in manifest.column("path").tolist()]
     digest = hashlib.sha256(stamp.encode())
     for path in paths:
@@ -311,11 +304,11 @@ def train_run_rerank_head(
     if not len(train):
         raise ConfigError("no training scans of the run to mine re-ranking candidates from")
     scope = "the run's training scans"
-    if _sequence_count(train) < 2:
+    if train.num_sequences() < 2:
         # a query never mines its own run: one training run (a stage with run1 only)
         # borrows the training runs of the other stages, never a test run
         wider = training_scans(loaded.config, manifest, every_stage=True)
-        if _sequence_count(wider) >= 2:
+        if wider.num_sequences() >= 2:
             train = wider
             scope = "the training runs of every stage (the run's own selection holds one run)"
             echo(f"mining on {scope}")

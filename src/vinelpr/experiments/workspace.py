@@ -29,7 +29,7 @@ import numpy as np
 
 from vinelpr.errors import ConfigError
 from vinelpr.experiments.spec import CommonSpec, ScaleSpec, SimulateSpec
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_text, file_stamp
 
 __all__ = ["EvalRecord", "Workspace", "slug"]
 
@@ -62,11 +62,6 @@ def slug(text: str) -> str:
 def _digest(data: Any, length: int = 10) -> str:
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(canonical.encode("utf-8")).hexdigest()[:length]
-
-
-def _file_stamp(path: Path) -> str:
-    stat = path.stat()
-    return f"{path.name}:{stat.st_size}:{stat.st_mtime_ns}"
 
 
 @dataclass(frozen=True)
@@ -329,12 +324,12 @@ class Workspace:
         checkpoint = run_dir / "best.pt" if (run_dir / "best.pt").is_file() else run_dir / "last.pt"
         key = {
             "model": run_dir.name,
-            "checkpoint": _file_stamp(checkpoint),
+            "checkpoint": file_stamp(checkpoint),
             "sensor": sensor,
             "stages": stages,
             "protocol": protocol,
             "map_transfer": map_transfer,
-            "head": None if head is None else _file_stamp(head),
+            "head": None if head is None else file_stamp(head),
         }
         folder = self.out / "evaluations" / f"{slug(label)}-{_digest(key)}"
         if (folder / "evaluation.json").is_file():

@@ -21,7 +21,6 @@ import numpy as np
 
 from vinelpr.datasets import Manifest, TrainingPairs, load_dataset, resample_by_distance
 from vinelpr.datasets.loader import detect_layout
-from vinelpr.datasets.manifest import SEQUENCE_COLUMNS
 from vinelpr.datasets.neighbours import training_pairs
 from vinelpr.datasets.splits import default_zone_centres, tempo_vine_train, zone_mask, zone_split
 from vinelpr.errors import ConfigError, DatasetError, VinelprError
@@ -186,8 +185,7 @@ def prepare_data(config: TrainingRunConfig) -> TrainingData:
     manifest = resample_by_distance(manifest, config.data.resample_distance)
     notes = [f"{len(manifest)} {config.selection.sensor} scans selected"]
     validation = centres = None
-    sequences_selected = len(manifest.group_ids(SEQUENCE_COLUMNS)[1])
-    if config.validation.enabled and sequences_selected < 2:
+    if config.validation.enabled and manifest.num_sequences() < 2:
         # retrieval validation needs a second traversal of the same place
         notes.append(
             "validation: off, the selection holds one sequence (validation needs two: "
@@ -198,7 +196,7 @@ def prepare_data(config: TrainingRunConfig) -> TrainingData:
         centres = default_zone_centres(manifest, num_zones=val.zones, radius=val.zone_radius)
         inside = zone_mask(manifest.positions(), centres, val.zone_radius)
         validation, manifest = manifest.select(inside), manifest.select(~inside)
-        sequences = len(validation.group_ids(SEQUENCE_COLUMNS)[1])
+        sequences = validation.num_sequences()
         if sequences < 2:
             raise ConfigError(
                 f"validation: the {len(centres)} zone(s) of {val.zone_radius} m hold scans of "
