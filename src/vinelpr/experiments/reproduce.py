@@ -101,9 +101,9 @@ def _format_seconds(seconds: float) -> str:
 
 def _training_time(ws: Workspace) -> str:
     """The training time of every model the report uses, earlier runs included."""
-    known = [s for s in ws.model_seconds.values() if math.isfinite(s)]
     if not ws.model_seconds:
         return ""
+    known = [s for s in ws.model_seconds.values() if math.isfinite(s)]
     return (
         f"; the {len(ws.model_seconds)} backbones it uses took "
         f"{_format_seconds(sum(known))} to train"

@@ -136,11 +136,9 @@ class Workspace:
     def dataset_root(self, kind: str, need_fused: bool = False) -> Path:
         """The dataset of ``kind`` (``tempo_vine`` or ``blt``), simulated on first use when
         no folder was given or the given one is empty; fused when ``need_fused``."""
-        root = self.data_roots.get(kind)
-        if root is None:
-            root = self.out / "data" / kind.replace("_", "-")
-            self.data_roots[kind] = root
-        root = Path(root).resolve()
+        given = self.data_roots.get(kind)
+        root = Path(given if given is not None else self.out / "data" / kind.replace("_", "-"))
+        root = root.resolve()
         self.data_roots[kind] = root
         if not root.exists() or not any(root.iterdir()) or _marker(root).exists():
             spec = self.scale.simulate if kind == "tempo_vine" else self.scale.simulate_blt
