@@ -111,60 +111,38 @@ def get_scans(args: argparse.Namespace) -> tuple[dict[str, list[np.ndarray]], st
 def measure_model(name: str, clouds: list[np.ndarray], repeats: int) -> dict[str, float]:
     import torch
 
-    from vinelpr.models import build_model, collate_inputs, count_macs
-    from vinelpr.preprocess.backbone import preprocess_cloud
+    from vinelpr.experiments.compute import measure_backbone
+    from vinelpr.models import build_model
 
     torch.manual_seed(0)
     model = build_model(name).eval()
-    cfg = model.input_config()
-    prep, desc, macs, sizes = [], [], [], []
-    for cloud in clouds:
-        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, cfg), repeats))
-        item = preprocess_cloud(cloud, cfg)
-        sizes.append(len(item.coords) if item.coords is not None else len(item.points))
-
-        def forward(item=item) -> torch.Tensor:
-            with torch.no_grad():
-                return model(collate_inputs([item]))["global"]
-
-        desc.append(best_of_ms(forward, repeats))
-        macs.append(count_macs(model, collate_inputs([item])).total)
+    costs = measure_backbone(model, model.input_config(), clouds, repeats)
     return {
-        "size": statistics.mean(sizes),
-        "prep_ms": statistics.median(prep),
-        "desc_ms": statistics.median(desc),
-        "gmacs": statistics.mean(macs) / 1e9,
+        "size": costs["input_size"],
+        "prep_ms": costs["preprocess_ms"],
+        "desc_ms": costs["forward_ms"],
+        "gmacs": costs["gmacs"],
         "params": float(model.num_parameters()),
     }
 
 
 def measure_scancontext(clouds: list[np.ndarray], repeats: int) -> dict[str, float]:
+    from vinelpr.experiments.compute import measure_scancontext as measure
     from vinelpr.models import ScanContext
-    from vinelpr.preprocess.backbone import preprocess_cloud
 
-    sc = ScanContext()
-    binning = ScanContext(sc.config.model_copy(update={"downsample": 0.0}))
-    cfg = sc.input_config()
-    prep, desc, sizes, descs = [], [], [], []
-    for cloud in clouds:
-        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, cfg), repeats))
-        points = preprocess_cloud(cloud, cfg).points
-        sizes.append(len(points))
-        desc.append(best_of_ms(lambda p=points: binning.describe(p), repeats))
-        descs.append(binning.describe(points))
+    costs, base = measure(clouds, repeats)
     # query cost: ring-key KD-tree over a 1000-scan database, 10 candidates, both searches
     rng = np.random.default_rng(0)
-    base = np.stack(descs)
     database = base[rng.integers(0, len(base), 1000)] * rng.uniform(0.8, 1.2, (1000, 1, 1))
-    db = sc.build_database(database.astype(np.float32))
+    db = ScanContext().build_database(database.astype(np.float32))
     query = {
         mode: best_of_ms(lambda m=mode: db.query(base, k=1, search=m), repeats) / len(base)
         for mode in ("fast", "full")
     }
     return {
-        "size": statistics.mean(sizes),
-        "prep_ms": statistics.median(prep),
-        "desc_ms": statistics.median(desc),
+        "size": costs["input_size"],
+        "prep_ms": costs["preprocess_ms"],
+        "desc_ms": costs["forward_ms"],
         "gmacs": math.nan,
         "params": 0.0,
         "query_fast_ms": query["fast"],

@@ -18,7 +18,13 @@ from vinelpr.experiments.paper import PAPER_HEADS
 from vinelpr.experiments.tables import ValueTable
 from vinelpr.utils import best_of_ms
 
-__all__ = ["backbone_costs", "head_costs", "sample_scans"]
+__all__ = [
+    "backbone_costs",
+    "head_costs",
+    "measure_backbone",
+    "measure_scancontext",
+    "sample_scans",
+]
 
 
 def sample_scans(root: Path, sensor: str, count: int) -> list[np.ndarray]:
@@ -31,29 +37,63 @@ def sample_scans(root: Path, sensor: str, count: int) -> list[np.ndarray]:
     return [read_cloud(str(rows.path[i])) for i in pick]
 
 
-def _measure(model: Any, input_config: Any, scans: Sequence[np.ndarray]) -> dict[str, float]:
+def measure_backbone(
+    model: Any, input_config: Any, scans: Sequence[np.ndarray], repeats: int = 3
+) -> dict[str, float]:
+    """Per-scan cost of a backbone in eval mode: the median over ``scans`` of the best of
+    ``repeats`` preprocessing and batch-1 forward calls (ms), the mean GMACs and the
+    mean input size (voxels or points)."""
     import torch
 
     from vinelpr.models import collate_inputs, count_macs
     from vinelpr.preprocess.backbone import preprocess_cloud
 
     model.eval()
-    prep, forward, macs = [], [], []
+    prep, forward, macs, sizes = [], [], [], []
     for cloud in scans:
-        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, input_config)))
+        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, input_config), repeats))
         item = preprocess_cloud(cloud, input_config)
+        sizes.append(len(item.coords) if item.coords is not None else len(item.points))
 
         def run(item: Any = item) -> Any:
             with torch.no_grad():
                 return model(collate_inputs([item]))["global"]
 
-        forward.append(best_of_ms(run))
+        forward.append(best_of_ms(run, repeats))
         macs.append(count_macs(model, collate_inputs([item])).total)
     return {
+        "input_size": statistics.mean(sizes),
         "preprocess_ms": statistics.median(prep),
         "forward_ms": statistics.median(forward),
         "gmacs": statistics.mean(macs) / 1e9,
     }
+
+
+def measure_scancontext(
+    scans: Sequence[np.ndarray], repeats: int = 3
+) -> tuple[dict[str, float], np.ndarray]:
+    """Per-scan cost of Scan Context (preprocessing, which downsamples, then the polar
+    binning) as :func:`measure_backbone` measures it, and the scans' descriptors."""
+    from vinelpr.models import ScanContext
+    from vinelpr.preprocess.backbone import preprocess_cloud
+
+    scan_context = ScanContext()
+    # the preprocessing has downsampled already: time the binning alone
+    binning = ScanContext(scan_context.config.model_copy(update={"downsample": 0.0}))
+    input_config = scan_context.input_config()
+    prep, describe, sizes, descriptors = [], [], [], []
+    for cloud in scans:
+        prep.append(best_of_ms(lambda c=cloud: preprocess_cloud(c, input_config), repeats))
+        points = preprocess_cloud(cloud, input_config).points
+        sizes.append(len(points))
+        describe.append(best_of_ms(lambda p=points: binning.describe(p), repeats))
+        descriptors.append(binning.describe(points))
+    costs = {
+        "input_size": statistics.mean(sizes),
+        "preprocess_ms": statistics.median(prep),
+        "forward_ms": statistics.median(describe),
+    }
+    return costs, np.stack(descriptors)
 
 
 def backbone_costs(ws: Any, spec: Any, scans: Sequence[np.ndarray], sensor: str) -> ValueTable:
@@ -77,7 +117,7 @@ def backbone_costs(ws: Any, spec: Any, scans: Sequence[np.ndarray], sensor: str)
         for size, config in sizes.items():
             model = build_training_model(config)
             input_config = training_input_config(model, config.preprocess)
-            measured = _measure(model, input_config, scans)
+            measured = measure_backbone(model, input_config, scans)
             table.rows.append(
                 {
                     "method": ws.common.method(method).label,
@@ -90,19 +130,13 @@ def backbone_costs(ws: Any, spec: Any, scans: Sequence[np.ndarray], sensor: str)
                 }
             )
     if "scancontext" in spec.handcrafted:
-        from vinelpr.preprocess.backbone import preprocess_cloud
-
-        sc = ScanContext()
-        cfg = sc.input_config()
-        prep = [best_of_ms(lambda c=c: preprocess_cloud(c, cfg)) for c in scans]
-        points = [preprocess_cloud(c, cfg).points for c in scans]
-        desc = [best_of_ms(lambda p=p: sc.describe(p)) for p in points]
-        rings, sectors = sc.shape
+        measured, _ = measure_scancontext(scans)
+        rings, sectors = ScanContext().shape
         table.rows.append(
             {"method": "Scan Context", "size": "full", "parameters": 0,
              "descriptor": rings * sectors, "GMACs": None,
-             "preprocess ms": round(statistics.median(prep), 2),
-             "forward ms": round(statistics.median(desc), 2)}
+             "preprocess ms": round(measured["preprocess_ms"], 2),
+             "forward ms": round(measured["forward_ms"], 2)}
         )  # fmt: skip
     table.notes.append(
         f"median over {len(scans)} scans of the best of 3 runs; untrained weights (the cost "
