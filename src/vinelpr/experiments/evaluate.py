@@ -170,22 +170,11 @@ def training_scans(config: object, manifest, every_stage: bool = False):
     """The rows of ``manifest`` (already one sensor, resampled) that the run trained on:
     its split (training runs, or outside the test zones) and stage/campaign/site choice.
     ``every_stage``: the split's training scans of every stage and campaign instead."""
-    from vinelpr.datasets.splits import zone_mask
+    from vinelpr.training.data import training_split
 
     sel = config.selection  # type: ignore[attr-defined]
-    chosen = manifest
-    if sel.split == "tempo_vine":
-        chosen = chosen.where(run=list(sel.runs))
-    elif sel.split == "zones":
-        inside = zone_mask(chosen.positions(), test_zone_centres(config), sel.test_zone_radius)
-        chosen = chosen.select(~inside)
-    choices = [("site", sel.sites)]
-    if not every_stage:
-        choices += [("stage", sel.stages), ("campaign", sel.campaigns)]
-    for column, values in choices:
-        if values is not None:
-            chosen = chosen.where(**{column: list(values)})
-    return chosen
+    centres = test_zone_centres(config) if sel.split == "zones" else None
+    return training_split(manifest, sel, centres, every_stage=every_stage)
 
 
 def describe_cached(

@@ -34,9 +34,15 @@ from vinelpr.preprocess.backbone import (
 )
 from vinelpr.preprocess.cache import CloudCache, default_cache_dir
 from vinelpr.preprocess.clean import clean_cloud
-from vinelpr.training.config import TrainingRunConfig
+from vinelpr.training.config import SelectionConfig, TrainingRunConfig
 
-__all__ = ["CloudStore", "TrainingData", "input_from_normalized", "prepare_data"]
+__all__ = [
+    "CloudStore",
+    "TrainingData",
+    "input_from_normalized",
+    "prepare_data",
+    "training_split",
+]
 
 Reader = Callable[[str], np.ndarray]
 
@@ -152,6 +158,39 @@ def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
     return load_dataset(root, layout=detected, warn=False, **options)
 
 
+def training_split(
+    manifest: Manifest,
+    selection: SelectionConfig,
+    zone_centres: np.ndarray | None = None,
+    *,
+    every_stage: bool = False,
+) -> Manifest:
+    """The scans of ``manifest`` (one sensor) that ``selection`` trains on: its split (the
+    training runs, or the scans outside the test zones) and its site, stage and campaign
+    choice (``every_stage``: the site choice only).
+
+    Test zones are ``zone_centres``, else the configured ones, else chosen from
+    ``manifest`` (so pass the centres when ``manifest`` is not the whole sensor's scans).
+    """
+    chosen = manifest
+    if selection.split == "tempo_vine":
+        chosen = tempo_vine_train(chosen, runs=selection.runs)
+    elif selection.split == "zones":
+        centres = zone_centres
+        if centres is None and selection.test_zone_centres is not None:
+            centres = np.array(selection.test_zone_centres)
+        chosen = zone_split(
+            chosen, centres, radius=selection.test_zone_radius, num_zones=selection.test_zones
+        ).train
+    choices = [("site", selection.sites)]
+    if not every_stage:
+        choices += [("stage", selection.stages), ("campaign", selection.campaigns)]
+    for column, values in choices:
+        if values is not None:
+            chosen = chosen.where(**{column: list(values)})
+    return chosen
+
+
 def _select(manifest: Manifest, config: TrainingRunConfig) -> Manifest:
     sel = config.selection
     sensors = manifest.unique("sensor").tolist()
@@ -161,16 +200,7 @@ def _select(manifest: Manifest, config: TrainingRunConfig) -> Manifest:
             f"selection.sensor: no scans of sensor {sel.sensor!r} in {config.data.root}; "
             f"sensors there: {sensors} (make a fused one with `vinelpr fuse`)"
         )
-    if sel.split == "tempo_vine":
-        chosen = tempo_vine_train(chosen, runs=sel.runs)
-    elif sel.split == "zones":
-        centres = None if sel.test_zone_centres is None else np.array(sel.test_zone_centres)
-        chosen = zone_split(
-            chosen, centres, radius=sel.test_zone_radius, num_zones=sel.test_zones
-        ).train
-    for column, values in (("site", sel.sites), ("stage", sel.stages), ("campaign", sel.campaigns)):
-        if values is not None:
-            chosen = chosen.where(**{column: list(values)})
+    chosen = training_split(chosen, sel)
     if not len(chosen):
         raise ConfigError(
             f"selection: no {sel.sensor} scans left after the {sel.split} split and the "
