@@ -332,6 +332,8 @@ def test_single_gradients_match_dense(modes, c_in: int, c_out: int) -> None:
 def test_blocked_arithmetic_matches_dense(monkeypatch, modes, c_in: int, c_out: int) -> None:
     """Tiny blocks: every block boundary and scratch-buffer reuse path is taken."""
     monkeypatch.setattr(functional, "BLOCK_BYTES", 64)
+    monkeypatch.setattr(functional, "PAIR_BLOCK_BYTES", 64)
+    monkeypatch.setattr(functional, "JOINED_MAX_BYTES", 0)  # per-offset, block by block
     monkeypatch.setattr(functional, "MIN_BLOCK_ROWS", 5)
     shuffled = random_coords(21, (45, 30), extent=6, origin=-3)
     ordered = torch.unique(shuffled, dim=0)  # rows sorted: the block-major path
@@ -356,6 +358,43 @@ def test_blocked_arithmetic_matches_dense(monkeypatch, modes, c_in: int, c_out: 
         feats_for(coarse.shape[0], c_in, 0),
         weight,
     )
+
+
+@pytest.mark.parametrize("transposed", [False, True])
+def test_joined_offsets_match_per_offset_operations_and_are_deterministic(
+    monkeypatch, transposed: bool
+) -> None:
+    """Small maps gather and scatter all offsets at once on CPUs: in float32 the result
+    matches one gather and one scatter per offset, and repeats bit for bit at 1 and 2
+    threads (colliding rows are added in index order)."""
+    fine = torch.unique(random_coords(9, (400, 300), extent=10, origin=-5), dim=0)
+    coarse = Conv3d(1, 1, 3, stride=2)(SparseTensor(fine, torch.ones(fine.shape[0], 1))).coords
+    kmap = build_kernel_map(fine, coarse, 1, kernel_offsets(3))
+    n_in = coarse.shape[0] if transposed else fine.shape[0]
+    gen = torch.Generator().manual_seed(0)
+    feats = torch.randn(n_in, 6, generator=gen)
+    weight = torch.randn(27, 6, 5, generator=gen)
+    probe = torch.randn(fine.shape[0] if transposed else coarse.shape[0], 5, generator=gen)
+
+    def run(joined_bytes: int, threads: int) -> tuple[torch.Tensor, ...]:
+        monkeypatch.setattr(functional, "JOINED_MAX_BYTES", joined_bytes)
+        before = torch.get_num_threads()
+        torch.set_num_threads(threads)
+        try:
+            f, w = feats.clone().requires_grad_(True), weight.clone().requires_grad_(True)
+            out = sparse_conv(f, w, kmap, transposed, "pairs", "pairs")
+            (out * probe).sum().backward()
+        finally:
+            torch.set_num_threads(before)
+        return out.detach(), f.grad, w.grad
+
+    per_offset = run(0, 2)
+    joined = run(1 << 30, 2)
+    for a, b in zip(per_offset, joined, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+    for again in (run(1 << 30, 2), run(1 << 30, 1)):
+        for a, b in zip(joined, again, strict=True):
+            assert torch.equal(a, b)
 
 
 @pytest.mark.parametrize("algorithm", ["auto", "pairs", "im2col"])

@@ -19,10 +19,15 @@ again instead. The centre of a submanifold map is always a plain dense product.
 Kernel == stride maps (k2 s2) use parent *slots*: every fine voxel owns one slot of its
 parent's (K * C_in) row, so the convolution is a copy and a single product.
 
+On CPUs, maps whose per-offset rows are small (the coarse levels of a network) gather
+and scatter all their offsets at once, one product per offset in between: the cost of
+an operation, not its work, dominates there.
+
 Weights are (K, C_in, C_out). The backward passes are hand-written and memory-lean: only
-the input features and the weight are saved. Every scatter writes each row at most once
-per call, so results do not depend on thread scheduling or on atomics (CUDA included).
-Scratch buffers are allocated once per call and reused block by block.
+the input features and the weight are saved. Results do not depend on thread scheduling
+or on atomics: on CUDA every scatter writes each row at most once per call, and the
+joined CPU scatter adds colliding rows in index order. Scratch buffers are allocated
+once per call and reused block by block.
 """
 
 from __future__ import annotations
@@ -44,6 +49,14 @@ BLOCK_BYTES = 1 << 21
 MIN_BLOCK_ROWS = 128
 #: Most voxels per block (per CPU thread) in the per-offset passes.
 PAIR_BLOCK_MAX_ROWS = 4096
+#: Size budget in bytes of one block of the per-offset passes (per CPU thread), larger
+#: than ``BLOCK_BYTES``: measured faster for 128-channel rows. Up to 128 float32 channels
+#: the row cap above decides.
+PAIR_BLOCK_BYTES = 1 << 23
+#: On CPUs, the per-offset passes gather and scatter the rows of all their offsets at once
+#: (one operation instead of one per offset) when those rows take at most this many
+#: bytes per thread: small maps, where the per-operation cost dominates.
+JOINED_MAX_BYTES = 1 << 22
 
 Plan = tuple[int, ...]
 
@@ -86,6 +99,11 @@ class _Sides:
         if p is None:
             return None
         return (p[1], p[0]) if self.transposed else p
+
+    def joined(self, offsets: tuple[int, ...]) -> tuple[Tensor, Tensor, list[int]]:
+        """(in_idx, out_idx, bounds) of ``offsets`` one after another."""
+        a, b, bounds = self.kmap.joined_pairs(offsets)
+        return (b, a, bounds) if self.transposed else (a, b, bounds)
 
     def offsets(self) -> list[int]:
         """Offsets with at least one pair, the identity excluded."""
@@ -133,14 +151,72 @@ def _pair_slices(sides: _Sides, offsets: list[int], block_side: str, rows: int) 
 def _pair_rows(channels: int, x: Tensor) -> int:
     """Voxels per block in the per-offset passes (their input rows fit in the caches)."""
     scale = _parallelism(x.device)
-    rows = BLOCK_BYTES * scale // (4 * channels * x.element_size())
+    rows = PAIR_BLOCK_BYTES * scale // (4 * channels * x.element_size())
     return max(MIN_BLOCK_ROWS, min(PAIR_BLOCK_MAX_ROWS * scale, rows))
+
+
+def _joined(sides: _Sides, offsets: list[int], channels: int, x: Tensor) -> bool:
+    """Whether the per-offset passes gather and scatter all offsets at once."""
+    if x.device.type != "cpu":  # CUDA adds colliding rows with atomics: keep one per offset
+        return False
+    counts = sides.kmap.counts
+    rows = sum(counts[k] for k in offsets)
+    return rows * channels * x.element_size() <= JOINED_MAX_BYTES * _parallelism(x.device)
+
+
+def _pairs_forward_joined(
+    out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
+) -> None:
+    """One gather, a product per offset and one scatter (CPU ``index_add_`` adds
+    colliding rows one after another in index order: deterministic)."""
+    _, c_in, c_out = weight.shape
+    in_idx, out_idx, bounds = sides.joined(tuple(offsets))
+    n = in_idx.numel()
+    g = _gather(x, in_idx, x.new_empty((n, c_in)))
+    y = x.new_empty((n, c_out))
+    for j, k in enumerate(offsets):
+        s, e = bounds[j], bounds[j + 1]
+        torch.mm(g[s:e], weight[k], out=y[s:e])
+    out.index_add_(0, out_idx, y)
+
+
+def _pairs_backward_joined(
+    gx: Tensor | None,
+    gw: Tensor | None,
+    done: list[bool],
+    x: Tensor,
+    weight: Tensor,
+    grad: Tensor,
+    sides: _Sides,
+    offsets: list[int],
+) -> None:
+    _, c_in, c_out = weight.shape
+    in_idx, out_idx, bounds = sides.joined(tuple(offsets))
+    n = in_idx.numel()
+    go = _gather(grad, out_idx, x.new_empty((n, c_out)))
+    yx = x.new_empty((n, c_in)) if gx is not None else None
+    xi = _gather(x, in_idx, x.new_empty((n, c_in))) if gw is not None else None
+    for j, k in enumerate(offsets):
+        s, e = bounds[j], bounds[j + 1]
+        if yx is not None:
+            torch.mm(go[s:e], weight[k].t(), out=yx[s:e])
+        if gw is not None and xi is not None:
+            if done[k]:
+                gw[k].addmm_(xi[s:e].t(), go[s:e])
+            else:
+                torch.mm(xi[s:e].t(), go[s:e], out=gw[k])
+                done[k] = True
+    if gx is not None and yx is not None:
+        gx.index_add_(0, in_idx, yx)
 
 
 def _pairs_forward(
     out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
 ) -> None:
     _, c_in, c_out = weight.shape
+    if _joined(sides, offsets, max(c_in, c_out), x):
+        _pairs_forward_joined(out, x, weight, sides, offsets)
+        return
     rows = _pair_rows(c_in, x)
     slices, longest = _pair_slices(sides, offsets, sides.out_side, rows)
     gbuf = x.new_empty((longest, c_in))
@@ -162,6 +238,9 @@ def _pairs_backward(
     offsets: list[int],
 ) -> None:
     _, c_in, c_out = weight.shape
+    if _joined(sides, offsets, c_in + c_out, x):
+        _pairs_backward_joined(gx, gw, done, x, weight, grad, sides, offsets)
+        return
     rows = _pair_rows(c_out, x)
     slices, longest = _pair_slices(sides, offsets, sides.in_side, rows)
     gobuf = x.new_empty((longest, c_out))

@@ -133,6 +133,7 @@ class KernelMap:
         self._counts: list[int] | None = None
         self._num_pairs: int | None = None
         self._flat: tuple[Tensor, Tensor, Tensor] | None = None
+        self._joined: dict[tuple[int, ...], tuple[Tensor, Tensor, list[int]]] = {}
 
     @property
     def device(self) -> torch.device:
@@ -182,6 +183,36 @@ class KernelMap:
             zip(torch.split(a_idx, counts), torch.split(b_idx, counts), strict=True)
         ):
             self._pairs[k] = (a, b)
+
+    def joined_pairs(self, offsets: tuple[int, ...]) -> tuple[Tensor, Tensor, list[int]]:
+        """The pairs of ``offsets`` one after another: ``(a_idx, b_idx, bounds)`` (cached).
+
+        Offset ``offsets[j]`` holds positions ``bounds[j]:bounds[j + 1]``, in the order of
+        :meth:`pairs`.
+        """
+        if offsets not in self._joined:
+            if self._flat is None:
+                self._derive_pairs()
+            assert self._flat is not None
+            _, a_idx, b_idx = self._flat
+            counts = self.counts
+            starts = [0]
+            for c in counts:
+                starts.append(starts[-1] + c)
+            # runs of consecutive offsets are contiguous in the offset-major flat pairs
+            runs: list[tuple[int, int]] = []
+            for k in offsets:
+                if runs and runs[-1][1] == starts[k]:
+                    runs[-1] = (runs[-1][0], starts[k + 1])
+                else:
+                    runs.append((starts[k], starts[k + 1]))
+            a = torch.cat([a_idx[lo:hi] for lo, hi in runs]) if runs else a_idx[:0]
+            b = torch.cat([b_idx[lo:hi] for lo, hi in runs]) if runs else b_idx[:0]
+            bounds = [0]
+            for k in offsets:
+                bounds.append(bounds[-1] + counts[k])
+            self._joined[offsets] = (a, b, bounds)
+        return self._joined[offsets]
 
     def blocks(self, side: str, rows: int) -> list[list[int]] | None:
         """Per offset, where its pairs cross every multiple of ``rows`` on ``side``.
