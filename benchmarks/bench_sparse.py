@@ -10,7 +10,9 @@ rounds are reported. Ours runs at 1 and 2 threads; spconv is correct only at 1 t
 (its CPU scatter races with more, so its 2-thread figures are marked with the error
 measured in this run); the reference is the obvious implementation (every offset
 searched with searchsorted, autograd through index_select -> mm -> index_add_). Last, a
-network of MinkUNeXt-VINE's shape on a 10k-voxel cloud, kernel maps built inside.
+network of MinkUNeXt-VINE's shape on a 10k-voxel cloud, kernel maps built inside, with
+its exact work (multiply-adds of its convolution products) and this machine's dense
+matrix-product rate measured in the same run: the time the products alone would need.
 
     python benchmarks/bench_sparse.py            # full table (several minutes)
     python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
@@ -38,6 +40,7 @@ from vinelpr.sparse import (
     ConvTranspose3d,
     GeM,
     LayerNorm,
+    ParentMap,
     ReLU,
     SparseTensor,
     cat,
@@ -357,6 +360,112 @@ class MinkUNeXtVineShape(nn.Module):
         return self.pool(self.up5(x))
 
 
+Product = tuple[int, int, int]  # (rows, inner, columns) of one matrix product
+
+
+@dataclass
+class ConvProducts:
+    """The matrix products of one convolution's forward, in two arithmetic designs."""
+
+    per_offset: list[Product]  # exact pairs: one product per kernel offset
+    gathered: list[Product]  # im2col: every offset gathered, missing neighbours included
+    first: bool  # reads the network input (no input gradient in the backward)
+
+    @property
+    def multiply_adds(self) -> int:
+        return sum(m * k * n for m, k, n in self.per_offset)
+
+
+def network_products(net: nn.Module, coords: Tensor) -> list[ConvProducts]:
+    """The products of every convolution of one forward, from the kernel maps it builds."""
+    found: list[ConvProducts] = []
+
+    def record(module: nn.Module, inputs: tuple, output: SparseTensor) -> None:
+        x, c_in, c_out = inputs[0], module.in_channels, module.out_channels
+        first = not found
+        if module.kernel_size == 1 and module.stride == 1:
+            found.append(ConvProducts([(len(x), c_in, c_out)], [(len(x), c_in, c_out)], first))
+            return
+        fine, coarse = sorted((x.stride, output.stride))
+        kmap = x.manager.kernel_map(fine, coarse, module.kernel_size)
+        if isinstance(kmap, ParentMap):  # one product over parent slots
+            kv = kmap.kernel_volume
+            if isinstance(module, ConvTranspose3d):
+                slots = [(kmap.n_coarse, c_in, kv * c_out)]
+            else:
+                slots = [(kmap.n_coarse, kv * c_in, c_out)]
+            found.append(ConvProducts([(kmap.n_fine, c_in, c_out)], slots, first))
+            return
+        per_offset = [(count, c_in, c_out) for count in kmap.counts if count]
+        gathered = [(len(output), kmap.kernel_volume * c_in, c_out)]
+        found.append(ConvProducts(per_offset, gathered, first))
+
+    convs = [m for m in net.modules() if isinstance(m, Conv3d | ConvTranspose3d)]
+    hooks = [m.register_forward_hook(record) for m in convs]
+    try:
+        with torch.no_grad():
+            net(SparseTensor(coords, torch.ones(coords.shape[0], 1)))
+    finally:
+        for hook in hooks:
+            hook.remove()
+    return found
+
+
+def products_ms(products: list[Product], repeats: int) -> float:
+    """Median ms of running the bare products one after another: no gather, no scatter.
+
+    Every product has its own right-hand side (as the weights of distinct offsets and
+    layers), while the left-hand sides share one scratch buffer, as freshly gathered rows
+    would be in the caches: a lower bound for the products of a real convolution.
+    """
+    gen = torch.Generator().manual_seed(0)
+    lhs = torch.randn(max(m * k for m, k, _ in products), generator=gen)
+    out = torch.empty(max(m * n for m, _, n in products))
+    operands = [
+        (lhs[: m * k].view(m, k), torch.randn(k, n, generator=gen), out[: m * n].view(m, n))
+        for m, k, n in products
+    ]
+
+    def run() -> None:
+        for a, b, dst in operands:
+            torch.mm(a, b, out=dst)
+
+    run()
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run()
+        samples.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(samples)
+
+
+def product_floor_ms(convs: list[ConvProducts], threads: int, repeats: int) -> float:
+    """Forward time of the bare products alone, each convolution in its faster design."""
+    torch.set_num_threads(threads)
+    return sum(
+        min(products_ms(c.per_offset, repeats), products_ms(c.gathered, repeats)) for c in convs
+    )
+
+
+def dense_matmul_rate(threads: int, repeats: int) -> float:
+    """GFLOP/s of this machine's dense float32 matrix product at ``threads`` (the best of
+    a few well-shaped sizes, medians over ``repeats``): an upper bound for any product."""
+    torch.set_num_threads(threads)
+    best = 0.0
+    gen = torch.Generator().manual_seed(0)
+    for m, k, n in ((4096, 512, 512), (2048, 1024, 1024), (2058, 864, 128)):
+        a, b = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
+        out = torch.empty(m, n)
+        torch.mm(a, b, out=out)
+        samples = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            torch.mm(a, b, out=out)
+            samples.append(time.perf_counter() - t0)
+        best = max(best, 2 * m * k * n / statistics.median(samples) / 1e9)
+    return best
+
+
 def network_impls(coords: Tensor) -> list[Impl]:
     torch.manual_seed(0)
     net = MinkUNeXtVineShape()
@@ -482,6 +591,26 @@ def main(argv: list[str] | None = None) -> int:
     met = fwd2 <= NETWORK_TARGETS_MS[0] and fb2 <= NETWORK_TARGETS_MS[1]
     print(f"  targets at 2 threads: forward <= {NETWORK_TARGETS_MS[0]:.0f} ms, forward+backward "
           f"<= {NETWORK_TARGETS_MS[1]:.0f} ms -> {'met' if met else 'NOT met'}")  # fmt: skip
+    torch.manual_seed(0)
+    torch.manual_seed(0)
+    convs = network_products(MinkUNeXtVineShape(), net_coords)
+    macs_fwd = sum(c.multiply_adds for c in convs)
+    # backward: an input and a weight gradient per convolution (no input gradient for the
+    # first, which reads the constant network input)
+    macs_bwd = 2 * macs_fwd - sum(c.multiply_adds for c in convs if c.first)
+    gf_fwd, gf_fb = 2e-9 * macs_fwd, 2e-9 * (macs_fwd + macs_bwd)
+    rate = dense_matmul_rate(2, repeats)
+    floor = product_floor_ms(convs, 2, repeats)
+    print(
+        f"  work (exact pairs): {gf_fwd:.2f} GFLOP of convolution products per forward, "
+        f"{gf_fb:.2f} per forward+backward. At this machine's dense matmul rate, measured "
+        f"now ({rate:.0f} GFLOP/s at 2 threads), they would take {1e3 * gf_fwd / rate:.1f} ms "
+        f"and {1e3 * gf_fb / rate:.1f} ms. The forward's bare products in their real shapes "
+        f"(per offset or all offsets gathered, whichever is faster per layer; no gather, no "
+        f"scatter) take {floor:.1f} ms at 2 threads. Ours sustains "
+        f"{1e3 * gf_fwd / fwd2:.0f} GFLOP/s forward and {1e3 * gf_fb / fb2:.0f} GFLOP/s "
+        "forward+backward"
+    )
     print(f"load average at the end: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
     torch.set_num_threads(threads_before)
     return 0
