@@ -394,7 +394,9 @@ def network_products(net: nn.Module, coords: Tensor) -> list[ConvProducts]:
                 slots = [(kmap.n_coarse, c_in, kv * c_out)]
             else:
                 slots = [(kmap.n_coarse, kv * c_in, c_out)]
-            found.append(ConvProducts([(kmap.n_fine, c_in, c_out)], slots, first))
+            children = torch.bincount(kmap.kidx, minlength=kv).tolist()
+            per_child = [(count, c_in, c_out) for count in children if count]
+            found.append(ConvProducts(per_child, slots, first))
             return
         per_offset = [(count, c_in, c_out) for count in kmap.counts if count]
         gathered = [(len(output), kmap.kernel_volume * c_in, c_out)]
