@@ -155,6 +155,15 @@ def _pair_rows(channels: int, x: Tensor) -> int:
     return max(MIN_BLOCK_ROWS, min(PAIR_BLOCK_MAX_ROWS * scale, rows))
 
 
+def _add_weight_grad(gw: Tensor, done: list[bool], k: int, xi: Tensor, go: Tensor) -> None:
+    """gw[k] += xi^T @ go (written on the first contribution, no zeroing)."""
+    if done[k]:
+        gw[k].addmm_(xi.t(), go)
+    else:
+        torch.mm(xi.t(), go, out=gw[k])
+        done[k] = True
+
+
 def _joined(sides: _Sides, offsets: list[int], channels: int, x: Tensor) -> bool:
     """Whether the per-offset passes gather and scatter all offsets at once."""
     if x.device.type != "cpu":  # CUDA adds colliding rows with atomics: keep one per offset
@@ -201,11 +210,7 @@ def _pairs_backward_joined(
         if yx is not None:
             torch.mm(go[s:e], weight[k].t(), out=yx[s:e])
         if gw is not None and xi is not None:
-            if done[k]:
-                gw[k].addmm_(xi[s:e].t(), go[s:e])
-            else:
-                torch.mm(xi[s:e].t(), go[s:e], out=gw[k])
-                done[k] = True
+            _add_weight_grad(gw, done, k, xi[s:e], go[s:e])
     if gx is not None and yx is not None:
         gx.index_add_(0, in_idx, yx)
 
@@ -252,12 +257,7 @@ def _pairs_backward(
         if gx is not None:
             gx.index_add_(0, i, torch.mm(go, weight[k].t(), out=ybuf[:n]))
         if gw is not None:
-            xi = _gather(x, i, xbuf[:n])
-            if done[k]:
-                gw[k].addmm_(xi.t(), go)
-            else:
-                torch.mm(xi.t(), go, out=gw[k])
-                done[k] = True
+            _add_weight_grad(gw, done, k, _gather(x, i, xbuf[:n]), go)
 
 
 # --------------------------------------------------------------------------- gathered

@@ -15,6 +15,7 @@ submanifold map (``A is B``, odd kernel) searches only half the offsets, since o
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import torch
@@ -191,26 +192,13 @@ class KernelMap:
         :meth:`pairs`.
         """
         if offsets not in self._joined:
-            if self._flat is None:
+            if not self._pairs:
                 self._derive_pairs()
-            assert self._flat is not None
-            _, a_idx, b_idx = self._flat
-            counts = self.counts
-            starts = [0]
-            for c in counts:
-                starts.append(starts[-1] + c)
-            # runs of consecutive offsets are contiguous in the offset-major flat pairs
-            runs: list[tuple[int, int]] = []
-            for k in offsets:
-                if runs and runs[-1][1] == starts[k]:
-                    runs[-1] = (runs[-1][0], starts[k + 1])
-                else:
-                    runs.append((starts[k], starts[k + 1]))
-            a = torch.cat([a_idx[lo:hi] for lo, hi in runs]) if runs else a_idx[:0]
-            b = torch.cat([b_idx[lo:hi] for lo, hi in runs]) if runs else b_idx[:0]
-            bounds = [0]
-            for k in offsets:
-                bounds.append(bounds[-1] + counts[k])
+            none = torch.empty(0, dtype=torch.long, device=self.device)
+            pairs = [self._pairs[k] for k in offsets]
+            a = torch.cat([none, *(a for a, _ in pairs)])
+            b = torch.cat([none, *(b for _, b in pairs)])
+            bounds = [0, *itertools.accumulate(a.numel() for a, _ in pairs)]
             self._joined[offsets] = (a, b, bounds)
         return self._joined[offsets]
 
