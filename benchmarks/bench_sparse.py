@@ -413,6 +413,17 @@ def network_products(net: nn.Module, coords: Tensor) -> list[ConvProducts]:
     return found
 
 
+def median_ms(run: Callable[[], object], repeats: int) -> float:
+    """Median ms of ``run`` over ``repeats`` calls, after one warm-up call."""
+    run()
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run()
+        samples.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(samples)
+
+
 def products_ms(products: list[Product], repeats: int) -> float:
     """Median ms of running the bare products one after another: no gather, no scatter.
 
@@ -432,13 +443,7 @@ def products_ms(products: list[Product], repeats: int) -> float:
         for a, b, dst in operands:
             torch.mm(a, b, out=dst)
 
-    run()
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        run()
-        samples.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(samples)
+    return median_ms(run, repeats)
 
 
 def product_floor_ms(convs: list[ConvProducts], threads: int, repeats: int) -> float:
@@ -458,13 +463,8 @@ def dense_matmul_rate(threads: int, repeats: int) -> float:
     for m, k, n in ((4096, 512, 512), (2048, 1024, 1024), (2058, 864, 128)):
         a, b = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
         out = torch.empty(m, n)
-        torch.mm(a, b, out=out)
-        samples = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            torch.mm(a, b, out=out)
-            samples.append(time.perf_counter() - t0)
-        best = max(best, 2 * m * k * n / statistics.median(samples) / 1e9)
+        ms = median_ms(lambda a=a, b=b, out=out: torch.mm(a, b, out=out), repeats)
+        best = max(best, 2 * m * k * n / ms / 1e6)
     return best
 
 
