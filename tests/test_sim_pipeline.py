@@ -123,7 +123,7 @@ def test_blt_preset_writes_the_blt_layout(tmp_path: Path) -> None:
     )
     result = simulate(cfg, out=tmp_path / "blt", progress=False, preview=True)
     session = tmp_path / "blt" / "blt" / "ktima_gerovassiliou" / "2022-07-27-08-15-00" / "robot0"
-    assert len(list((session / "lidar_3d" / "data").glob("*.csv"))) == 4 == result.n_scans
+    assert len(list((session / "lidar_3d" / "data").glob("*.npz"))) == 4 == result.n_scans
     header = (session / "gps0" / "data.csv").read_text().splitlines()[0]
     assert header.split(",") == [
         "#timestamp [ns]", "latitude", "longitude", "altitude",

@@ -90,20 +90,56 @@ def test_detection_range_depends_on_reflectivity(
         assert fraction < 0.12
 
 
-def test_range_noise_matches_the_sensor_sigma() -> None:
-    sensor = sensor_model("mid360")
-    scene = SceneCaster(_world([_wall(10.0, 0.5)]))
+def _wall_errors(model: str, distance: float, reflectivity: float, seed: int = 1):  # type: ignore[no-untyped-def]
+    """Range errors and lateral scatter of the frontal returns from a wall at ``distance``."""
+    sensor = sensor_model(model)
+    scene = SceneCaster(_world([_wall(distance, reflectivity)]))
     scan = render_scan(
-        scene, sensor, sensor.pattern(3), np.eye(4), _trajectory(), 0.0, np.random.default_rng(1)
+        scene, sensor, sensor.pattern(3), np.eye(4), _trajectory(), 0.0, np.random.default_rng(seed)
     )
-    front = _frontal(scan, 20.0)
-    xyz = scan.points[front, :3].astype(np.float64)
+    xyz = scan.points[_frontal(scan, 8.0), :3].astype(np.float64)
     rng_meas = np.linalg.norm(xyz, axis=1)
-    rng_true = rng_meas * 10.0 / xyz[:, 0]  # the ray's distance to the plane x = 10
-    error = rng_meas - rng_true
+    rng_true = rng_meas * distance / xyz[:, 0]  # the ray's distance to the plane x = d
+    cos_inc = xyz[:, 0] / rng_meas
+    return sensor, scan, rng_meas - rng_true, rng_true, cos_inc, xyz
+
+
+def test_range_noise_matches_the_sensor_model() -> None:
+    sensor, scan, error, rng_true, cos_inc, _ = _wall_errors("mid360", 10.0, 0.5)
+    expected = np.sqrt(np.mean(sensor.range_sigma(rng_true, 0.5 * cos_inc) ** 2))
     assert abs(error.mean()) < 0.003
-    assert error.std() == pytest.approx(sensor.range_sigma_m, rel=0.15)
+    assert error.std() == pytest.approx(expected, rel=0.15)
     assert np.all((scan.points[:, 3] >= 0) & (scan.points[:, 3] <= 255))
+
+
+def test_range_noise_follows_the_data_sheets() -> None:
+    mid, vlp = sensor_model("mid360"), sensor_model("vlp16")
+    # Mid-360: <= 2 cm at 10 m, <= 3 cm at 0.2 m (80 % target); VLP-16: about 3 cm
+    assert float(mid.range_sigma(10.0, 0.8)) == pytest.approx(0.02, abs=1e-4)
+    assert float(mid.range_sigma(0.2, 0.8)) == pytest.approx(0.03, abs=0.002)
+    assert 0.025 <= float(vlp.range_sigma(10.0, 0.45)) <= 0.03
+    # weak returns far away are noisier, the Mid-360's more than the VLP-16's
+    assert float(mid.range_sigma(35.0, 0.1)) > 3 * float(mid.range_sigma(10.0, 0.8))
+    assert float(mid.range_sigma(35.0, 0.3)) > float(vlp.range_sigma(35.0, 0.3))
+
+
+@pytest.mark.parametrize("model", ["mid360", "vlp16"])
+def test_far_wall_noise_grows_with_range(model: str) -> None:
+    near = _wall_errors(model, 8.0, 0.3)[2].std()
+    far = _wall_errors(model, 30.0, 0.3)[2].std()
+    assert far > near
+
+
+def test_mid360_angular_error_scatters_a_far_wall_more_than_the_vlp16() -> None:
+    def scatter(model: str) -> float:
+        # on a flat wall, the angular error shows as range error growing with incidence
+        sensor, _, error, rng_true, cos_inc, xyz = _wall_errors(model, 25.0, 0.8, seed=3)
+        predicted = sensor.range_sigma(rng_true, 0.8 * cos_inc)
+        return float(np.std(error / predicted))
+
+    # the range part alone gives a unit spread; the Mid-360's 0.15 deg adds to it
+    assert scatter("vlp16") == pytest.approx(1.0, abs=0.15)
+    assert scatter("mid360") > scatter("vlp16")
 
 
 def test_motion_distortion_follows_per_point_time() -> None:
@@ -231,12 +267,17 @@ def test_mid360_nearest_ground_return_follows_mount_height_and_lower_edge(mount_
             np.random.default_rng(frame),
         )
         xyz = scan.points[:, :3].astype(np.float64)
-        assert np.allclose(xyz[:, 2], -height, atol=0.1)  # only the ground is there
+        # only the ground is there; the Mid-360's angular error moves far points in z
+        reach = np.linalg.norm(xyz, axis=1)
+        slack = 0.1 + 5.0 * reach * np.radians(sensor.angular_sigma_deg)
+        assert np.all(np.abs(xyz[:, 2] + height) < slack)
         nearest.append(np.hypot(xyz[:, 0], xyz[:, 1]).min())
     edge = np.radians(-MID360_ELEVATION_DEG[0])
     expected = height / np.tan(edge)
     # tolerance: 5 sigma of the range noise (the minimum is taken over many near-edge
     # returns), plus the lowest ray of a frame lying within 0.05 deg of the edge
     # (d(distance)/d(elevation) = height / sin^2(7 deg))
-    tolerance = 5 * sensor.range_sigma_m + height / np.sin(edge) ** 2 * np.radians(0.05)
+    tolerance = 5 * float(sensor.range_sigma(expected, 0.25)) + height / np.sin(
+        edge
+    ) ** 2 * np.radians(0.05)
     assert np.array(nearest) == pytest.approx(expected, abs=tolerance)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from vinelpr.errors import DatasetError
-from vinelpr.utils import atomic_path, atomic_write_text
+from vinelpr.utils import atomic_write_text
 
 __all__ = [
     "BLT",
@@ -61,20 +61,24 @@ def blt_session_dir(root: str | os.PathLike[str], site: str, session: str) -> Pa
 
 
 def write_blt_scan(
-    root: str | os.PathLike[str], site: str, session: str, timestamp_ns: int, points: np.ndarray
+    root: str | os.PathLike[str],
+    site: str,
+    session: str,
+    timestamp_ns: int,
+    points: np.ndarray,
+    scan_format: str = "csv",
 ) -> Path:
-    """Write one scan as ``robot0/lidar_3d/data/<ns>.csv`` (x,y,z,intensity) atomically."""
-    from vinelpr.io import write_cloud
+    """Write one scan as ``robot0/lidar_3d/data/<ns>.csv`` (x,y,z,intensity) or, with
+    ``scan_format="npz"``, as a compact ``<ns>.npz``, atomically."""
+    from vinelpr.datasets.scanfiles import write_scan_as
 
     stamp = int(timestamp_ns)
     if stamp < 0 or stamp != timestamp_ns:
         raise DatasetError(
             f"scan timestamp must be a non-negative integer (ns), got {timestamp_ns!r}"
         )
-    path = blt_session_dir(root, site, session) / "robot0" / "lidar_3d" / "data" / f"{stamp}.csv"
-    with atomic_path(path) as tmp:
-        write_cloud(tmp, points)
-    return path
+    folder = blt_session_dir(root, site, session) / "robot0" / "lidar_3d" / "data"
+    return write_scan_as(folder, stamp, points, scan_format)
 
 
 def write_blt_gps(

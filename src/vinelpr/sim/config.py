@@ -28,6 +28,7 @@ __all__ = [
     "SensorConfig",
     "SimConfig",
     "TrajectoryConfig",
+    "VariationConfig",
 ]
 
 #: Sensor model names understood by :mod:`vinelpr.sim.sensors`.
@@ -95,6 +96,29 @@ class LandmarkConfig(_Model):
     trees: int = Field(5, ge=0)
     vehicle: bool = True
     fence: bool = True
+
+
+class VariationConfig(_Model):
+    """What differs between the runs of one campaign (a revisit never sees the same world).
+
+    Wind moves the canopy: every run draws a lean of the shoot tips downwind (uniform
+    in ``wind_lean_m``) and a per-leaf flutter (standard deviation uniform in
+    ``wind_flutter_m``); both grow with the leaf's height in the canopy. People stand
+    beside the vines in random corridors and other vehicles park in the headlands;
+    they change from run to run (still during a run).
+    """
+
+    wind_lean_m: tuple[float, float] = (0.0, 0.08)
+    wind_flutter_m: tuple[float, float] = (0.005, 0.03)
+    people: int = Field(2, ge=0, description="people standing in the corridors per run")
+    vehicles: int = Field(1, ge=0, description="vehicles parked in the headlands per run")
+
+    @field_validator("wind_lean_m", "wind_flutter_m")
+    @classmethod
+    def _range(cls, value: tuple[float, float]) -> tuple[float, float]:
+        if not 0 <= value[0] <= value[1]:
+            raise ValueError(f"expected 0 <= low <= high, got {value}")
+        return value
 
 
 class SensorConfig(_Model):
@@ -185,6 +209,9 @@ class SimConfig(_Model):
 
     name: str = "custom"
     layout: Literal["tempo-vine", "blt"] = "tempo-vine"
+    scan_format: Literal["npz", "csv"] = Field(
+        "npz", description="compact .npz scans, or the export layouts' CSV text"
+    )
     seed: int = Field(0, ge=0)
     site_name: str = Field("vineyard", description="BLT site folder; TEMPO-VINE uses vineyard")
     origin_lat: float = Field(45.372, ge=-80.0, le=84.0)
@@ -197,6 +224,7 @@ class SimConfig(_Model):
     headland_m: float = Field(30.0, ge=5.0)
     side_margin_m: float = Field(8.0, ge=3.0)
     foliage_reseed_fraction: float = Field(0.35, ge=0.0, le=1.0)
+    variation: VariationConfig = VariationConfig()
     sensors: tuple[SensorConfig, ...]
     trajectory: TrajectoryConfig = TrajectoryConfig()
     gps: GpsConfig = GpsConfig()

@@ -288,18 +288,31 @@ def _pergola_block(p: PergolaConfig, x_start: float, seed: int) -> RowBlock:
     )
 
 
+#: Clearance between a landmark and the headland's or side margin's outer edge (m).
+_LANDMARK_CLEARANCE_M = 4.0
+
+
 def _landmarks(cfg: SimConfig, extent: tuple[float, float, float, float], seed: int) -> Landmarks:
-    """Landmarks in the headlands and beyond the side margins, never on the robot's lanes."""
+    """Landmarks where a farm has them: beyond the headlands.
+
+    Nothing stands within ``headland_m`` (plus a clearance) of the block on any side:
+    from inside a corridor a landmark shows through gaps in the canopy, above it when
+    it is taller than the vines, or far down the corridor's axis; never beside every
+    scan.
+    """
     rng = rng_for(seed, "layout", "landmarks")
     xmin, xmax, ymin, ymax = extent
-    h, side = cfg.headland_m, cfg.side_margin_m
+    h = cfg.headland_m
+    side = max(cfg.headland_m, cfg.side_margin_m)  # beyond the headland's width on the sides too
+    gap = _LANDMARK_CLEARANCE_M
     lm = cfg.landmarks
     width = xmax - xmin
     centres, sizes, yaws, roofs, kinds = [], [], [], [], []
+    # (x, y, size, roof); a box's half-extent is added to the clearance
     building_slots = [
-        (xmin - side - 10.0, ymin + 0.45 * (ymax - ymin), (12.0, 9.0, 6.0), 2.5),
-        (xmin + 0.6 * width, ymax + min(18.0, h - 7.0), (18.0, 10.0, 5.0), 0.0),
-        (xmax + side + 9.0, ymin + 0.7 * (ymax - ymin), (10.0, 14.0, 4.5), 2.0),
+        (xmin - side - gap - 6.0, ymin + 0.45 * (ymax - ymin), (12.0, 9.0, 6.0), 2.5),
+        (xmin + 0.6 * width, ymax + h + gap + 5.0, (18.0, 10.0, 5.0), 0.0),
+        (xmax + side + gap + 7.0, ymin + 0.7 * (ymax - ymin), (10.0, 14.0, 4.5), 2.0),
     ]
     for k in range(min(lm.buildings, len(building_slots))):
         x, y, size, roof = building_slots[k]
@@ -309,31 +322,33 @@ def _landmarks(cfg: SimConfig, extent: tuple[float, float, float, float], seed: 
         roofs.append(roof)
         kinds.append("building")
     if lm.shed:
-        centres.append((xmin + 0.25 * width + rng.normal(0, 1.0), ymin - min(14.0, h - 6.0), 0.0))
+        centres.append((xmin + 0.25 * width + rng.normal(0, 1.0), ymin - h - gap - 3.0, 0.0))
         sizes.append(np.array([6.0, 4.0, 2.8]) * rng.uniform(0.9, 1.1, 3))
         yaws.append(rng.normal(0, 0.1))
         roofs.append(0.8)
         kinds.append("shed")
     if lm.vehicle:
-        centres.append((xmin + 0.25 * width + 7.0, ymin - min(12.0, h - 5.0), 0.0))
+        centres.append((xmin + 0.25 * width + 7.0, ymin - h - gap - 2.0, 0.0))
         sizes.append(np.array([4.6, 1.9, 1.9]))
         yaws.append(rng.uniform(-0.5, 0.5))
         roofs.append(0.0)
         kinds.append("vehicle")
-    # trees: sample the ring around the block, keep away from the boxes and the lanes
+    # trees: the ring outside the headlands and side margins, away from the boxes
+    x_lo, x_hi = xmin - side - gap, xmax + side + gap
+    y_lo, y_hi = ymin - h - gap, ymax + h + gap
     trees: list[tuple[float, float]] = []
     for _ in range(400):
         if len(trees) >= lm.trees:
             break
         side_pick = rng.integers(4)
         if side_pick == 0:
-            x, y = rng.uniform(xmin - side - 25, xmin - side - 3), rng.uniform(ymin - h, ymax + h)
+            x, y = rng.uniform(x_lo - 22.0, x_lo), rng.uniform(y_lo, y_hi)
         elif side_pick == 1:
-            x, y = rng.uniform(xmax + side + 3, xmax + side + 25), rng.uniform(ymin - h, ymax + h)
+            x, y = rng.uniform(x_hi, x_hi + 22.0), rng.uniform(y_lo, y_hi)
         elif side_pick == 2:
-            x, y = rng.uniform(xmin - side, xmax + side), rng.uniform(ymin - h, ymin - 10.0)
+            x, y = rng.uniform(x_lo, x_hi), rng.uniform(y_lo - 18.0, y_lo)
         else:
-            x, y = rng.uniform(xmin - side, xmax + side), rng.uniform(ymax + 10.0, ymax + h)
+            x, y = rng.uniform(x_lo, x_hi), rng.uniform(y_hi, y_hi + 18.0)
         clear_boxes = all(
             np.hypot(x - c[0], y - c[1]) > 0.6 * np.hypot(s[0], s[1]) + 4.0
             for c, s in zip(centres, sizes, strict=True)
@@ -345,8 +360,8 @@ def _landmarks(cfg: SimConfig, extent: tuple[float, float, float, float], seed: 
     crown = rng.uniform(2.0, 3.5, n_trees)
     fence_xy = np.zeros((0, 2))
     if lm.fence:
-        y_f = ymin - h + 2.0
-        xs = np.arange(xmin - side, xmax + side + 1e-6, 2.5)
+        y_f = ymin - h - 1.0
+        xs = np.arange(xmin - cfg.side_margin_m, xmax + cfg.side_margin_m + 1e-6, 2.5)
         fence_xy = np.stack([xs, y_f + rng.normal(0, 0.05, xs.size)], 1)
     return Landmarks(
         box_centre=np.asarray(centres, dtype=np.float64).reshape(-1, 3),
@@ -400,11 +415,13 @@ def build_layout(cfg: SimConfig) -> Layout:
     extent = (xmin, xmax, ymin, ymax)
     landmarks = _landmarks(cfg, extent, seed)
     m = cfg.ground.margin_m
+    ring = _LANDMARK_CLEARANCE_M + 22.0  # the landmark ring beyond the headlands
+    side = max(cfg.headland_m, cfg.side_margin_m)
     bounds = (
-        xmin - cfg.side_margin_m - 30.0 - m,
-        xmax + cfg.side_margin_m + 30.0 + m,
-        ymin - cfg.headland_m - m,
-        ymax + cfg.headland_m + m,
+        xmin - side - ring - m,
+        xmax + side + ring + m,
+        ymin - cfg.headland_m - ring - m,
+        ymax + cfg.headland_m + ring + m,
     )
     ground = _ground(cfg.ground, bounds, seed)
     return Layout(

@@ -51,10 +51,10 @@ def write_scan_file(
 ) -> Path:
     """Write one scan where the dataset layout expects it."""
     if cfg.layout == "blt":
-        return blt.write_blt_scan(root, site, folder, stamp, points)
+        return blt.write_blt_scan(root, site, folder, stamp, points, cfg.scan_format)
     from vinelpr.datasets.tempo_vine import write_scan
 
-    return write_scan(root, site, folder, sensor, stamp, points)
+    return write_scan(root, site, folder, sensor, stamp, points, cfg.scan_format)
 
 
 def write_run_gps(cfg: SimConfig, root: Path, plan: RunPlan, frame: SiteFrame) -> Path:

@@ -31,7 +31,8 @@ from vinelpr.sim.scan import ScanPoints, SceneCaster, render_scan
 from vinelpr.sim.seeding import rng_for
 from vinelpr.sim.sensors import sensor_model
 from vinelpr.sim.trajectory import Trajectory
-from vinelpr.sim.world import build_world
+from vinelpr.sim.variation import apply_run_variation
+from vinelpr.sim.world import World, build_world
 
 __all__ = ["ChunkStats", "FrameJob", "FrameRenderer", "SimResult", "simulate"]
 
@@ -59,7 +60,7 @@ class ChunkStats:
 
     scans: int = 0
     points: int = 0
-    world_cpu_s: float = 0.0  # building the campaign's world and ray-casting scene
+    world_cpu_s: float = 0.0  # building the campaign's world and the run's ray-casting scene
     render_cpu_s: float = 0.0
     write_cpu_s: float = 0.0
 
@@ -118,26 +119,40 @@ class SimResult:
 
 
 class FrameRenderer:
-    """Renders frames of one configuration; caches the layout, one world and trajectories."""
+    """Renders frames of one configuration; caches the layout, one campaign world, the
+    ray-casting scene of one run and the trajectories."""
 
     def __init__(self, cfg: SimConfig, root: Path | None = None, backend: str = "embree") -> None:
         self.cfg = cfg
         self.root = root
         self.backend = backend
         self.layout: Layout = build_layout(cfg)
-        self._scene_id: str | None = None
+        self._world_id: str | None = None
+        self._world: World | None = None
+        self._scene_id: tuple[str, str, str] | None = None
         self._scene: SceneCaster | None = None
         self._trajectories: dict[tuple[str, str, str], Trajectory] = {}
         self._sensors = {s.name: s for s in cfg.sensors}
         self._campaigns = {c.id: c for c in cfg.campaigns}
 
-    def scene(self, campaign: str) -> SceneCaster:
-        """The ray casters of a campaign's world (the last one is kept)."""
-        if self._scene_id != campaign or self._scene is None:
-            self._scene = None  # free the previous world before building the next
-            world = build_world(self.cfg, self.layout, self._campaigns[campaign])
+    def world(self, campaign: str) -> World:
+        """The world of a campaign's date, before any run's variation (the last one is kept)."""
+        if self._world_id != campaign or self._world is None:
+            self._world = None  # free the previous world before building the next
+            self._world = build_world(self.cfg, self.layout, self._campaigns[campaign])
+            self._world_id = campaign
+        return self._world
+
+    def scene(self, campaign: str, block: str = "vineyard", kind: str = "run1") -> SceneCaster:
+        """The ray caster of one run's world: the campaign's world with the run's wind,
+        people and vehicles (the last one is kept)."""
+        key = (campaign, block, kind)
+        if self._scene_id != key or self._scene is None:
+            self._scene = None
+            rng = rng_for(self.cfg.seed, "variation", campaign, block, kind)
+            world = apply_run_variation(self.world(campaign), self.layout, self.cfg.variation, rng)
             self._scene = SceneCaster(world, self.backend)
-            self._scene_id = campaign
+            self._scene_id = key
         return self._scene
 
     def trajectory(self, campaign: str, block: str, kind: str) -> Trajectory:
@@ -154,7 +169,7 @@ class FrameRenderer:
         model = sensor_model(mount.model)
         rng = rng_for(self.cfg.seed, "noise", campaign, block, kind, sensor, int(frame_index))
         return render_scan(
-            self.scene(campaign),
+            self.scene(campaign, block, kind),
             model,
             model.pattern(int(frame_index)),
             sensor_mount(mount),
@@ -168,7 +183,7 @@ class FrameRenderer:
         if self.root is None:
             raise ConfigError("this renderer has no output folder")
         t0 = time.process_time()
-        self.scene(job.campaign)
+        self.scene(job.campaign, job.block, job.kind)
         self.trajectory(job.campaign, job.block, job.kind)
         stats = ChunkStats(scans=len(job.frame_index), world_cpu_s=time.process_time() - t0)
         for index, start, stamp in zip(job.frame_index, job.start_s, job.timestamp_ns, strict=True):
@@ -290,6 +305,7 @@ def simulate(
     workers: int = 1,
     preview: bool = False,
     progress: bool = True,
+    scan_format: str | None = None,
 ) -> SimResult:
     """Simulate a dataset into ``out`` and return what was written.
 
@@ -297,7 +313,8 @@ def simulate(
     root seed; ``campaigns`` / ``sensors`` restrict it (e.g. ``["05"]``, ``["livox"]``).
     The TEMPO-VINE (or, for layout ``blt``, the BLT) export layout is written with
     ``campaigns.yaml``, ``calibration.yaml`` and ``world.json``; ``preview`` adds
-    ``preview.png``. ``workers`` > 1 renders in that many processes (same files);
+    ``preview.png``; ``scan_format`` (``npz`` or ``csv``) overrides the configuration's
+    scan files. ``workers`` > 1 renders in that many processes (same files);
     they are started with ``spawn``, so a script that calls this with workers > 1
     needs the usual ``if __name__ == "__main__":`` guard.
     """
@@ -312,6 +329,7 @@ def simulate(
         seed=seed,
         campaigns=None if campaigns is None else list(campaigns),
         sensors=None if sensors is None else list(sensors),
+        scan_format=scan_format,
     )
     root = Path(out)
     _prepare_output(cfg, root)

@@ -2,9 +2,11 @@
 
 - ``tiny``: CI-sized (4 rows of about 30 m, two campaigns, a scan every 16 m:
   66 scans, a few seconds).
-- ``demo``: 5 rows of about 25 m, one campaign per phenological stage of the
-  paper (early growth, flowering, pre-harvest), runs 1/2/3, a scan every metre
-  (about 2,300 scans); about a minute on two free cores.
+- ``demo``: the TEMPO-VINE geometry at a smaller count: 6 rows of 80-84 m, 2.3-2.6 m
+  apart, 30 m headlands with the landmarks beyond them; one campaign per phenological
+  stage of the paper (early growth, flowering, pre-harvest); run1 drives 5 corridors,
+  run2 4 (the last 2 against run1), run3 3 as a loop; a scan every metre (about
+  3,200 scans per sensor).
 - ``tempo-vine``: full scale: 12 rows of 99-107 m, a pergola block, the ten
   campaigns of the default table, runs 1/2/3 as in TEMPO-VINE.
 - ``blt``: a BLT-like dataset: 5 rows of about 50 m, closed loops, one Ouster
@@ -77,11 +79,11 @@ def _demo(seed: int) -> SimConfig:
     return SimConfig(
         name="demo",
         seed=seed,
-        block=BlockConfig(n_rows=5, row_length_m=(24.0, 26.0)),
+        block=BlockConfig(n_rows=6, row_length_m=(80.0, 84.0)),
         ground=GroundConfig(margin_m=30.0),
-        landmarks=LandmarkConfig(buildings=2, trees=4),
+        headland_m=30.0,
         sensors=(DEFAULT_MOUNTS["livox"], DEFAULT_MOUNTS["velodyne"]),
-        trajectory=TrajectoryConfig(run1_rows=4, run2_rows=4, run2_reversed=2, run3_rows=3),
+        trajectory=TrajectoryConfig(run1_rows=5, run2_rows=4, run2_reversed=2, run3_rows=3),
         campaigns=default_campaigns(["02", "05", "08"]),
     )
 
@@ -143,8 +145,9 @@ def with_selection(
     seed: int | None = None,
     campaigns: Iterable[str] | None = None,
     sensors: Iterable[str] | None = None,
+    scan_format: str | None = None,
 ) -> SimConfig:
-    """``cfg`` with another seed, or restricted to some campaigns / sensors.
+    """``cfg`` with another seed or scan format, or restricted to some campaigns / sensors.
 
     Campaigns are the preset's own or, for the TEMPO-VINE layout, any of the default
     table; sensors are the preset's own or any of :data:`DEFAULT_MOUNTS`.
@@ -152,6 +155,8 @@ def with_selection(
     update: dict[str, object] = {}
     if seed is not None:
         update["seed"] = int(seed)
+    if scan_format is not None:
+        update["scan_format"] = scan_format
     if campaigns is not None:
         wanted = [f"{int(c):02d}" if str(c).isdigit() else str(c) for c in campaigns]
         known = {c.id: c for c in cfg.campaigns}

@@ -17,7 +17,10 @@ Detection: the return power falls with range and grows with the effective
 reflectivity (reflectivity x cos incidence). A target is seen up to the
 sensor's detection range for that reflectivity (interpolated on a power law
 between the 10 % and 80 % ranges of the data sheet), with a soft edge, and any
-return can drop out.
+return can drop out. Each sensor has its own noise: range noise with a floor and a
+part that grows with distance relative to the target's detection range (weak
+returns are noisier), and an angular error of the beam direction (large for the
+Mid-360's prism scanner, negligible for an encoder-read spinning head).
 """
 
 from __future__ import annotations
@@ -186,8 +189,10 @@ def render_scan(
         )
     sel = rng.random(cand.size) < p_detect
     keep = cand[sel]
-    measured = r[sel] + rng.normal(0.0, sensor.range_sigma_m, keep.size)
-    points = measured[:, None] * pattern.directions()[keep]
+    effective = refl[sel] * np.maximum(cos_c[sel], 0.05)
+    sigma = sensor.range_sigma(r[sel], effective)
+    measured = r[sel] + sigma * rng.standard_normal(keep.size)
+    points = measured[:, None] * _jittered(pattern.directions()[keep], sensor, rng)
     if pattern.origin_offset_m:
         points += pattern.origins()[keep]
     intensity = 100.0 * refl[sel] * (0.6 + 0.4 * cos_c[sel]) * rng.lognormal(0.0, 0.1, keep.size)
@@ -202,6 +207,21 @@ def render_scan(
         distance=measured.astype(np.float32),
         n_rays=int(pattern.size),
     )
+
+
+def _jittered(directions: np.ndarray, sensor: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Unit directions with the sensor's angular error (1 sigma, split over two axes)."""
+    if sensor.angular_sigma_deg <= 0.0 or directions.shape[0] == 0:
+        return directions
+    d = np.asarray(directions, dtype=np.float64)
+    # two unit vectors across each ray (rays are never vertical for these sensors)
+    across = np.stack([-d[:, 1], d[:, 0], np.zeros(d.shape[0])], 1)
+    across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), 1e-9)
+    up = np.cross(d, across)
+    sigma = np.deg2rad(sensor.angular_sigma_deg) / np.sqrt(2.0)
+    step = sigma * rng.standard_normal((d.shape[0], 2))
+    out = d + step[:, :1] * across + step[:, 1:] * up
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def material_names(labels: np.ndarray) -> np.ndarray:

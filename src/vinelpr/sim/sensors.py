@@ -93,16 +93,28 @@ class Pattern:
 
 @dataclass(frozen=True)
 class SensorModel:
-    """Physical parameters of a LiDAR and its firing pattern."""
+    """Physical parameters of a LiDAR and its firing pattern (values from the data sheets).
+
+    Range noise has two parts: a floor ``range_sigma_m`` (timing and calibration) and a
+    signal-to-noise part that grows linearly with the distance relative to the
+    detection range of the target, reaching ``range_sigma_edge_m`` at the detection
+    limit; ``near_sigma_m`` adds the extra noise a sensor has at ``near_range_m`` (it
+    falls as 1 / r). ``angular_sigma_deg`` is the 1-sigma error of the beam direction
+    (a rotating head with an encoder repeats its angles; a prism scanner does not).
+    """
 
     model: str
     range_at_10pct_m: float  # detection range for a 10 % diffuse target at normal incidence
     range_at_80pct_m: float
     min_range_m: float
-    range_sigma_m: float
+    range_sigma_m: float  # range noise floor (1 sigma)
+    range_sigma_edge_m: float  # range noise at the detection limit (1 sigma)
     dropout: float  # probability that a return is lost whatever the target
     beam_divergence_rad: float
     beam_aperture_m: float
+    angular_sigma_deg: float = 0.0
+    near_sigma_m: float = 0.0
+    near_range_m: float = 0.2
     frame_period_s: float = 0.1
 
     @property
@@ -119,6 +131,15 @@ class SensorModel:
         rho = np.maximum(np.asarray(reflectivity, dtype=np.float64), 1e-4)
         return self.range_at_10pct_m * (rho / 0.1) ** self.range_exponent
 
+    def range_sigma(
+        self, distance: np.ndarray | float, reflectivity: np.ndarray | float
+    ) -> np.ndarray:
+        """1-sigma range noise at ``distance`` on a target of effective ``reflectivity``."""
+        r = np.maximum(np.asarray(distance, dtype=np.float64), 1e-3)
+        snr_part = self.range_sigma_edge_m * r / self.range_for_reflectivity(reflectivity)
+        near_part = self.near_sigma_m * np.minimum(1.0, self.near_range_m / r)
+        return np.sqrt(self.range_sigma_m**2 + snr_part**2 + near_part**2)
+
     def footprint_m(self, distance: np.ndarray) -> np.ndarray:
         """Beam diameter at ``distance``."""
         return self.beam_aperture_m + self.beam_divergence_rad * np.asarray(distance)
@@ -134,14 +155,20 @@ class SensorModel:
         raise ConfigError(f"unknown sensor model {self.model!r}")
 
 
+#: Data-sheet parameters. VLP-16: 100 m range (the real revolution in the tests has
+#: returns at 110 m), accuracy +-3 cm typical, 3 mrad divergence, 12.7 mm exit aperture,
+#: encoder-repeated angles. Mid-360: 40 m at 10 % and 70 m at 80 % reflectivity, 0.1 m
+#: blind zone, range precision <= 2 cm at 10 m and <= 3 cm at 0.2 m, angular precision
+#: < 0.15 deg (1 sigma). OS1-16 (gen 1): 120 m at 80 %, 40 m at 10 %, +-3 cm.
 _MODELS: dict[str, SensorModel] = {
     "vlp16": SensorModel(
         model="vlp16",
         range_at_10pct_m=60.0,
         range_at_80pct_m=120.0,
         min_range_m=0.5,
-        range_sigma_m=0.02,
-        dropout=0.01,
+        range_sigma_m=0.025,
+        range_sigma_edge_m=0.06,
+        dropout=0.005,
         beam_divergence_rad=0.003,
         beam_aperture_m=0.0127,
     ),
@@ -150,10 +177,14 @@ _MODELS: dict[str, SensorModel] = {
         range_at_10pct_m=40.0,
         range_at_80pct_m=70.0,
         min_range_m=0.1,
-        range_sigma_m=0.02,
+        range_sigma_m=0.015,
+        range_sigma_edge_m=0.0926,  # 2.0 cm at 10 m on an 80 % target
         dropout=0.01,
         beam_divergence_rad=0.0045,
         beam_aperture_m=0.008,
+        angular_sigma_deg=0.15,
+        near_sigma_m=0.025,  # 3 cm at 0.2 m with the floor
+        near_range_m=0.2,
     ),
     "os1_16": SensorModel(
         model="os1_16",
@@ -161,6 +192,7 @@ _MODELS: dict[str, SensorModel] = {
         range_at_80pct_m=120.0,
         min_range_m=0.3,
         range_sigma_m=0.03,
+        range_sigma_edge_m=0.06,
         dropout=0.01,
         beam_divergence_rad=0.0023,
         beam_aperture_m=0.005,

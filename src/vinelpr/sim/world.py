@@ -63,6 +63,7 @@ MATERIALS: tuple[Material, ...] = (
     Material("tree_trunk", 0.20),
     Material("tree_leaf", 0.40),
     Material("fence", 0.50),
+    Material("person", 0.30),
 )
 _MATERIAL_INDEX = {m.name: i for i, m in enumerate(MATERIALS)}
 
