@@ -1,4 +1,4 @@
-"""Listing scan files in a folder (shared by the layout readers)."""
+"""Listing and writing timestamped scan files in a folder (shared by the layouts)."""
 
 from __future__ import annotations
 
@@ -9,11 +9,23 @@ from pathlib import Path
 import numpy as np
 
 from vinelpr.datasets.report import NON_INTEGER_SCAN, UNSUPPORTED_FILE, LoadReport
-from vinelpr.io.clouds import READ_EXTENSIONS
+from vinelpr.errors import DatasetError
+from vinelpr.io.clouds import READ_EXTENSIONS, write_cloud
 
 #: File extensions vinelpr.io.read_cloud reads.
 SCAN_EXTENSIONS: tuple[str, ...] = READ_EXTENSIONS
 _INTEGER = re.compile(r"^\d+$")
+#: Scan formats the layout writers produce: CSV text (the export format of TEMPO-VINE
+#: and BLT) or a compact deflated .npz (see :func:`vinelpr.io.write_cloud`).
+SCAN_FORMATS: tuple[str, ...] = ("csv", "npz")
+
+
+def write_scan_as(folder: Path, timestamp_ns: int, points: np.ndarray, scan_format: str) -> Path:
+    """Write ``<folder>/<timestamp_ns>.<csv|npz>`` atomically; returns its path."""
+    if scan_format not in SCAN_FORMATS:
+        raise DatasetError(f"unknown scan format {scan_format!r}; use one of {SCAN_FORMATS}")
+    path = Path(folder) / f"{int(timestamp_ns)}.{scan_format}"
+    return write_cloud(path, points, compact=scan_format == "npz")
 
 
 def _visible_files(folder: Path) -> list[os.DirEntry[str]]:

@@ -48,9 +48,8 @@ from vinelpr.datasets.report import (
     UNPARSABLE_FOLDER,
     LoadReport,
 )
-from vinelpr.datasets.scanfiles import list_timestamped_scans
+from vinelpr.datasets.scanfiles import list_timestamped_scans, write_scan_as
 from vinelpr.errors import DatasetError
-from vinelpr.io import write_cloud
 from vinelpr.utils import atomic_write_text
 
 __all__ = [
@@ -148,15 +147,17 @@ def write_scan(
     sensor: str,
     timestamp_ns: int,
     points: np.ndarray,
+    scan_format: str = "csv",
 ) -> Path:
-    """Write one scan as ``<timestamp_ns>.csv`` (x,y,z,intensity) atomically; returns its path."""
+    """Write one scan as ``<timestamp_ns>.csv`` (x,y,z,intensity; the TEMPO-VINE text
+    format) or, with ``scan_format="npz"``, as a compact ``<timestamp_ns>.npz``,
+    atomically; returns its path."""
     timestamp = int(timestamp_ns)
     if timestamp < 0 or timestamp != timestamp_ns:
         raise DatasetError(
             f"scan timestamp must be a non-negative integer (ns), got {timestamp_ns!r}"
         )
-    path = scan_path(root, site, run, sensor) / f"{timestamp}.csv"
-    return write_cloud(path, points)
+    return write_scan_as(scan_path(root, site, run, sensor), timestamp, points, scan_format)
 
 
 def write_gps_csv(
