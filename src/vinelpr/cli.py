@@ -109,6 +109,12 @@ def dataset_summary(path: Path, layout: str, resample: float) -> None:
 @click.option("--sensors", default=None, help="Comma-separated sensors: livox,velodyne,ouster.")
 @click.option("--workers", type=int, default=1, show_default=True)
 @click.option("--preview", is_flag=True, help="Also write a PNG top view of the world.")
+@click.option(
+    "--scan-format",
+    type=click.Choice(["npz", "csv"]),
+    default=None,
+    help="Scan files: compact .npz (the presets' default) or the export layouts' CSV text.",
+)
 @_friendly_errors
 def simulate(
     preset: str,
@@ -118,6 +124,7 @@ def simulate(
     sensors: str | None,
     workers: int,
     preview: bool,
+    scan_format: str | None,
 ) -> None:
     """Simulate a vineyard dataset in the TEMPO-VINE (or BLT) export layout."""
     from vinelpr.sim import simulate as run_simulation
@@ -130,6 +137,7 @@ def simulate(
         sensors=_split_list(sensors),
         workers=workers,
         preview=preview,
+        scan_format=scan_format,
     )
     click.echo(str(result))
 

@@ -48,12 +48,18 @@ class LoadedRun:
     describer: object  # vinelpr.models.ModelDescriber
 
 
-def load_run(run_or_checkpoint: str | Path, device: str = "cpu") -> LoadedRun:
-    """Load ``best.pt`` (else ``last.pt``) of a run folder, or the checkpoint given."""
+def load_run(
+    run_or_checkpoint: str | Path, device: str = "cpu", descriptor_dim: int | None = None
+) -> LoadedRun:
+    """Load ``best.pt`` (else ``last.pt``) of a run folder, or the checkpoint given.
+
+    Its describer gives the descriptor the loss trained on (L2-normalised when the loss
+    normalised); ``descriptor_dim`` asks for a shorter Matryoshka prefix."""
     from vinelpr.config import load_config
-    from vinelpr.models import ModelDescriber, load_checkpoint
+    from vinelpr.models import DescriptorSpec, ModelDescriber, load_checkpoint
     from vinelpr.preprocess.backbone import ModelInputConfig
     from vinelpr.training import TrainingRunConfig
+    from vinelpr.training.runner import descriptor_spec
 
     path = Path(run_or_checkpoint)
     if path.is_dir():
@@ -71,9 +77,19 @@ def load_run(run_or_checkpoint: str | Path, device: str = "cpu") -> LoadedRun:
         raise ConfigError(f"{run_dir}: no config.yaml beside the checkpoint")
     config = load_config(config_file, schema=TrainingRunConfig)
     model, payload = load_checkpoint(checkpoint, map_location=device)
-    stored = payload.get("extra", {}).get("input_config")
+    extra = payload.get("extra", {})
+    stored = extra.get("input_config")
     input_config = ModelInputConfig.model_validate(stored) if stored else None
-    describer = ModelDescriber(model, input_config, device=device)
+    # the descriptor the loss trained on (checkpoints written before it was stored:
+    # derived from the run's loss section)
+    spec = (
+        DescriptorSpec.from_dict(extra["descriptor"])
+        if "descriptor" in extra
+        else descriptor_spec(config.loss)
+    )
+    if descriptor_dim is not None:
+        spec = DescriptorSpec(spec.normalize, int(descriptor_dim))
+    describer = ModelDescriber(model, input_config, device=device, descriptor=spec)
     return LoadedRun(run_dir, checkpoint, config, describer)
 
 
@@ -182,14 +198,16 @@ def describe_cached(
 ) -> np.ndarray:
     """Descriptors of every row of ``manifest``, cached in the run folder.
 
-    The cache key covers the checkpoint (size and modification time) and the scan
-    paths, so a retrained model or another selection never reuses stale descriptors.
+    The cache key covers the checkpoint (size and modification time), the descriptor
+    settings (prefix, normalisation) and the scan paths, so a retrained model or another
+    selection never reuses stale descriptors.
     A selection whose scans were all described before (say, the map runs of an
     evaluated dataset) is assembled from the earlier caches of the same checkpoint.
     """
     from vinelpr.models import describe_manifest
 
-    stamp = file_stamp(loaded.checkpoint)
+    spec = loaded.describer.descriptor  # type: ignore[attr-defined]
+    stamp = f"{file_stamp(loaded.checkpoint)}|descriptor={json.dumps(spec.to_dict())}"
     paths = [str(path) for path in manifest.column("path").tolist()]
     digest = hashlib.sha256(stamp.encode())
     for path in paths:

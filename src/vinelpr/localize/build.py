@@ -173,6 +173,7 @@ def build_map(
         model_config=model.config_dict(),
         state_dict={k: v.detach().cpu() for k, v in model.state_dict().items()},
         input_config=loaded.describer.input_config.model_dump(mode="json"),  # type: ignore[attr-defined]
+        descriptor=loaded.describer.descriptor.to_dict(),  # type: ignore[attr-defined]
         sensor=map_sensor,
         database=map_database(chosen, descriptors, root),
         fusion=fusion,
@@ -210,7 +211,7 @@ def extend_map(
     byte for byte. A run already in the map (same site, campaign and run) is refused.
     Written to ``out`` (default: the bundle itself, atomically)."""
     from vinelpr.experiments.evaluate import load_scans
-    from vinelpr.models import ModelDescriber, describe_manifest
+    from vinelpr.models import DescriptorSpec, ModelDescriber, describe_manifest
     from vinelpr.preprocess.backbone import ModelInputConfig
 
     bundle = read_bundle(bundle_path)
@@ -234,6 +235,7 @@ def extend_map(
         bundle.build_model(device),
         ModelInputConfig.model_validate(bundle.input_config),
         device=device,
+        descriptor=DescriptorSpec.from_dict(bundle.descriptor),
     )
     if echo is not None:
         echo(f"describing {len(chosen)} new scans ...")

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vinelpr.errors import BundleError
+from vinelpr.errors import BundleError, VinelprError
 from vinelpr.utils import atomic_path
 
 if TYPE_CHECKING:
@@ -157,6 +157,7 @@ class MapBundle:
     rerank_k: int = 25
     distance_scale: float = 1.0
     source: dict[str, Any] = field(default_factory=dict)
+    descriptor: dict[str, Any] = field(default_factory=dict)  # DescriptorSpec.to_dict()
     created: str = ""
     vinelpr_version: str = ""
 
@@ -179,6 +180,7 @@ class MapBundle:
         return {
             "model": {"name": self.model_name, "config": self.model_config},
             "input_config": self.input_config,
+            "descriptor": self.descriptor,
             "sensor": self.sensor,
             "fusion": self.fusion,
             "extrinsics": (
@@ -401,6 +403,7 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
             rerank_k=int(rerank["k"]) if rerank else 25,
             distance_scale=float(config.get("distance_scale", 1.0)),
             source=dict(config.get("source") or {}),
+            descriptor=_descriptor_settings(config.get("descriptor"), source),
             created=str(reader.manifest.get("created", "")),
             vinelpr_version=str(reader.manifest.get("vinelpr_version", "")),
         )
@@ -410,6 +413,18 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
         raise BundleError(f"{source}: {CONFIG} malformed: {exc!r}") from None
     finally:
         reader.close()
+
+
+def _descriptor_settings(value: Any, source: Path) -> dict[str, Any]:
+    """The bundle's descriptor settings, checked (absent in older bundles: raw output)."""
+    from vinelpr.models.describe import DescriptorSpec
+
+    if value is not None and not isinstance(value, dict):
+        raise BundleError(f"{source}: {CONFIG} descriptor must be an object")
+    try:
+        return DescriptorSpec.from_dict(value).to_dict()
+    except (VinelprError, TypeError, ValueError) as exc:
+        raise BundleError(f"{source}: {CONFIG} descriptor: {exc}") from None
 
 
 def _read_head(data: bytes, source: Path) -> RerankHead:

@@ -136,7 +136,7 @@ class Localizer:
     ) -> Localizer:
         """A localizer of an in-memory bundle."""
         from vinelpr.config import FusionConfig
-        from vinelpr.models import ModelDescriber
+        from vinelpr.models import DescriptorSpec, ModelDescriber
         from vinelpr.preprocess.backbone import ModelInputConfig
 
         describer = ModelDescriber(
@@ -144,6 +144,7 @@ class Localizer:
             ModelInputConfig.model_validate(bundle.input_config),
             batch_size=1,
             device=device,
+            descriptor=DescriptorSpec.from_dict(bundle.descriptor),
         )
         head = None if bundle.head is None else bundle.head.to(device).eval()
         return cls(

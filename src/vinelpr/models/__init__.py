@@ -23,6 +23,7 @@ from vinelpr.models.checkpoint import (
     save_checkpoint,
 )
 from vinelpr.models.describe import (
+    DescriptorSpec,
     EuclideanDatabase,
     ModelDescriber,
     PlaceDatabase,
@@ -48,6 +49,7 @@ __all__ = [
     "BatchError",
     "CheckpointError",
     "DescriptorModel",
+    "DescriptorSpec",
     "EuclideanDatabase",
     "LayerMacs",
     "MacReport",

@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     from vinelpr.preprocess.backbone import ModelInputConfig
 
 __all__ = [
+    "DescriptorSpec",
     "EuclideanDatabase",
     "ModelDescriber",
     "PlaceDatabase",
@@ -114,12 +115,55 @@ class EuclideanDatabase:
         return QueryResult(indices, distances)
 
 
+@dataclass(frozen=True)
+class DescriptorSpec:
+    """How a model's ``global`` output becomes the descriptor that retrieval, mining and
+    the re-ranking head use: the first ``dim`` entries (a Matryoshka prefix; None keeps
+    them all), L2-normalised when ``normalize`` (as the loss trained them)."""
+
+    normalize: bool = False
+    dim: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.dim is not None and (isinstance(self.dim, bool) or int(self.dim) < 1):
+            raise VinelprError(f"descriptor dim must be a positive integer, got {self.dim!r}")
+
+    def apply(self, descriptors: np.ndarray) -> np.ndarray:
+        """(N, D) model outputs -> (N, dim) descriptors, float32."""
+        out = np.asarray(descriptors, dtype=np.float32)
+        if self.dim is not None:
+            if self.dim > out.shape[1]:
+                raise VinelprError(
+                    f"descriptor prefix {self.dim} is longer than the model's {out.shape[1]}"
+                )
+            out = out[:, : self.dim]
+        if self.normalize and out.size:
+            norm = np.linalg.norm(out.astype(np.float64), axis=1, keepdims=True)
+            out = (out / np.maximum(norm, 1e-12)).astype(np.float32)
+        return np.ascontiguousarray(out)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (checkpoints, bundles)."""
+        return {"normalize": bool(self.normalize), "dim": self.dim}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> DescriptorSpec:
+        """Inverse of :meth:`to_dict`; None or {} gives the raw output."""
+        data = dict(data or {})
+        unknown = set(data) - {"normalize", "dim"}
+        if unknown:
+            raise VinelprError(f"descriptor settings: unknown keys {sorted(unknown)}")
+        dim = data.get("dim")
+        return cls(bool(data.get("normalize", False)), None if dim is None else int(dim))
+
+
 class ModelDescriber:
     """A trained descriptor model as a :class:`PlaceDescriber`.
 
     Clouds are preprocessed with the model's own input configuration (or ``input_config``),
     collated ``batch_size`` at a time and passed through the model in eval mode without
-    gradients; the ``global`` output is returned as float32 (N, D).
+    gradients; the ``global`` output becomes the descriptor by ``descriptor`` (prefix and
+    L2 normalisation; default: the raw output) and is returned as float32 (N, D).
     """
 
     def __init__(
@@ -128,11 +172,13 @@ class ModelDescriber:
         input_config: ModelInputConfig | None = None,
         batch_size: int = 16,
         device: str | torch.device = "cpu",
+        descriptor: DescriptorSpec | None = None,
     ) -> None:
         if input_config is None:
             input_config = model.input_config()  # type: ignore[operator]
         self.model = model
         self.input_config = input_config
+        self.descriptor = descriptor or DescriptorSpec()
         self.batch_size = max(1, int(batch_size))
         self.device = device
         self.name = str(getattr(model, "name", type(model).__name__))
@@ -155,8 +201,9 @@ class ModelDescriber:
         finally:
             self.model.train(was_training)
         if not out:
-            return np.zeros((0, int(getattr(self.model, "descriptor_dim", 0))), np.float32)
-        return np.concatenate(out).astype(np.float32)
+            dim = self.descriptor.dim or int(getattr(self.model, "descriptor_dim", 0))
+            return np.zeros((0, dim), np.float32)
+        return self.descriptor.apply(np.concatenate(out))
 
     def describe_clouds(self, clouds: Iterable[np.ndarray]) -> np.ndarray:
         """Descriptors (N, D) of raw metric clouds."""

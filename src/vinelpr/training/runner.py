@@ -18,6 +18,7 @@ from torch import nn
 
 from vinelpr.config import PreprocessConfig, config_to_dict, save_config
 from vinelpr.errors import ConfigError
+from vinelpr.models.describe import DescriptorSpec
 from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.training.augment import Augmenter
 from vinelpr.training.checkpoint import (
@@ -39,6 +40,7 @@ __all__ = [
     "RESUMABLE_CHANGES",
     "build_training_loss",
     "build_training_model",
+    "descriptor_spec",
     "run_training",
     "training_input_config",
 ]
@@ -84,6 +86,12 @@ def training_input_config(model: nn.Module, preprocess: PreprocessConfig) -> Mod
             f"input_feature={feature!r} (model.options.input_feature)"
         )
     return base.model_copy(update={"cloud": preprocess})
+
+
+def descriptor_spec(config: LossConfig) -> DescriptorSpec:
+    """The descriptor the loss trains: L2-normalised when the loss normalises (Matryoshka
+    prefixes or ``loss.normalize``), the full length (the longest prefix)."""
+    return DescriptorSpec(normalize=config.matryoshka.enabled or config.normalize)
 
 
 def build_training_loss(config: LossConfig, descriptor_dim: int) -> nn.Module:
@@ -135,9 +143,11 @@ def _validator(
     store = CloudStore(data.validation.path.tolist(), input_config, cache_root(config))
     val = config.validation
 
+    spec = descriptor_spec(config.loss)
+
     def validate(model: nn.Module) -> Any:
         descriptors = describe_inputs(model, store.model_input, len(store), val.batch_size, device)
-        return validation_recall(descriptors, data.validation, radius=val.radius)
+        return validation_recall(spec.apply(descriptors), data.validation, radius=val.radius)
 
     return validate
 
@@ -238,6 +248,7 @@ def _run(config: TrainingRunConfig, resume: bool, echo: Echo, context: DistConte
     extra_common = {
         "config": config_to_dict(config),
         "input_config": input_config.model_dump(mode="json"),
+        "descriptor": descriptor_spec(config.loss).to_dict(),
         "sensor": config.selection.sensor,
     }
     try:
