@@ -12,15 +12,24 @@ from __future__ import annotations
 
 import hashlib
 import json
+import types
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, TypeVar, Union, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from vinelpr.errors import ConfigError
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_text, read_text_file
 
 __all__ = [
     "DataConfig",
@@ -34,16 +43,70 @@ __all__ = [
     "format_validation_error",
     "load_config",
     "parse_override",
+    "parse_yaml",
+    "yaml_error_text",
     "read_yaml_mapping",
     "save_config",
     "validate_config",
 ]
 
 
-class StrictModel(BaseModel):
-    """Base of every configuration section: unknown keys are errors."""
+def _number_kinds(annotation: Any) -> set[type]:
+    """Which of bool, int and float an annotation accepts (through Optional / Union)."""
+    if annotation in (bool, int, float):
+        return {annotation}
+    if get_origin(annotation) in (Union, types.UnionType):
+        return set().union(*(_number_kinds(arg) for arg in get_args(annotation)))
+    return set()
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+def _element_annotation(annotation: Any) -> Any:
+    """The element type of ``list[X]`` / ``tuple[X, ...]`` / ``tuple[X, X]`` (else None)."""
+    if get_origin(annotation) in (list, tuple):
+        args = [arg for arg in get_args(annotation) if arg is not Ellipsis]
+        if args and all(arg == args[0] for arg in args):
+            return args[0]
+    return None
+
+
+def _reject_bool_number(value: Any, annotation: Any) -> None:
+    """Raise when a boolean stands for a number (YAML ``true`` silently became 1)."""
+    if isinstance(value, bool):
+        kinds = _number_kinds(annotation)
+        if kinds and bool not in kinds:
+            raise ValueError(f"expected a number, got the boolean {str(value).lower()}")
+    elif isinstance(value, (list, tuple)):
+        element = _element_annotation(annotation)
+        if element is not None:
+            for item in value:
+                _reject_bool_number(item, element)
+
+
+class StrictModel(BaseModel):
+    """Base of every configuration section: unknown keys are errors, numbers are finite
+    (``.inf`` and ``.nan`` are refused) and a boolean is never taken for a number."""
+
+    model_config = ConfigDict(
+        extra="forbid", validate_assignment=True, frozen=False, allow_inf_nan=False
+    )
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _strict_numbers(cls, value: Any, info: ValidationInfo) -> Any:
+        field = cls.model_fields.get(info.field_name or "")
+        if field is not None:
+            _reject_bool_number(value, field.annotation)
+        return value
+
+
+#: Bounds of distances and voxel sizes in metres: finite, and far from values that
+#: overflow a voxel grid (1e-300) or make every scan one voxel.
+MAX_DISTANCE_M = 100_000.0
+MAX_RANGE_M = 10_000.0
+MIN_VOXEL_M = 1e-3
+MAX_VOXEL_M = 100.0
+#: Default fastest plausible GPS motion (m/s); faster jumps are refused.
+DEFAULT_GPS_MAX_SPEED = 30.0
 
 
 class RunConfig(StrictModel):
@@ -66,29 +129,62 @@ class DataConfig(StrictModel):
     root: Path | None = None
     layout: Literal["auto", "tempo-vine", "blt", "generic"] = "auto"
     sensors: list[str] = Field(default_factory=lambda: ["livox", "velodyne"])
-    resample_distance: float = Field(1.0, ge=0.0, description="keep a scan every N m of travel")
-    gps_max_gap_s: float = Field(0.2, gt=0.0, description="max time from a scan to its GPS fix")
-    positive_radius: float = Field(5.0, gt=0.0)
-    negative_radius: float = Field(13.0, gt=0.0)
+    resample_distance: float = Field(
+        1.0, ge=0.0, le=MAX_DISTANCE_M, description="keep a scan every N m of travel"
+    )
+    gps_max_gap_s: float = Field(
+        0.2, gt=0.0, le=3600.0, description="max time from a scan to its GPS fix"
+    )
+    gps_max_speed: float = Field(
+        DEFAULT_GPS_MAX_SPEED,
+        gt=0.0,
+        le=1000.0,
+        description="refuse GPS tracks jumping faster than this (m/s)",
+    )
+    zone: str | None = Field(None, description="force every run into this UTM zone, e.g. 32N")
+    allow_mixed_zones: bool = Field(
+        False, description="let the runs of one site lie in different UTM zones"
+    )
+    positive_radius: float = Field(5.0, gt=0.0, le=MAX_DISTANCE_M)
+    negative_radius: float = Field(13.0, gt=0.0, le=MAX_DISTANCE_M)
+
+    @model_validator(mode="after")
+    def _check(self) -> DataConfig:
+        if self.negative_radius < self.positive_radius:
+            raise ValueError(
+                f"negative_radius {self.negative_radius} < positive_radius {self.positive_radius}"
+            )
+        return self
 
 
 class FusionConfig(StrictModel):
     """Heterogeneous early fusion (METHOD.md section 1)."""
 
-    split_range: float = Field(10.0, gt=0.0)
-    voxel_size: float = Field(0.1, gt=0.0)
+    split_range: float = Field(10.0, gt=0.0, le=MAX_RANGE_M)
+    voxel_size: float = Field(0.1, ge=MIN_VOXEL_M, le=MAX_VOXEL_M)
     range_mode: Literal["xy", "xyz"] = "xy"
-    min_range: float = Field(0.5, ge=0.0)
-    max_range: float = Field(60.0, gt=0.0)
-    pair_tolerance_s: float = Field(0.05, gt=0.0)
+    min_range: float = Field(0.5, ge=0.0, le=MAX_RANGE_M)
+    max_range: float = Field(60.0, gt=0.0, le=MAX_RANGE_M)
+    pair_tolerance_s: float = Field(0.05, gt=0.0, le=10.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> FusionConfig:
+        if not self.min_range < self.split_range <= self.max_range:
+            raise ValueError(
+                f"need min_range < split_range <= max_range, got {self.min_range}, "
+                f"{self.split_range}, {self.max_range}"
+            )
+        return self
 
 
 class PreprocessConfig(StrictModel):
     """Backbone input preprocessing (METHOD.md section 2)."""
 
-    max_range: float = Field(60.0, gt=0.0)
-    scale: float = Field(60.0, gt=0.0)
-    quantization: float = Field(0.01, gt=0.0, description="voxel size in normalised units")
+    max_range: float = Field(60.0, gt=0.0, le=MAX_RANGE_M)
+    scale: float = Field(60.0, gt=0.0, le=MAX_RANGE_M)
+    quantization: float = Field(
+        0.01, ge=1e-5, le=1.0, description="voxel size in normalised units"
+    )
     use_intensity: bool = False
 
 
@@ -116,6 +212,63 @@ def format_validation_error(error: ValidationError) -> str:
     return "; ".join(lines)
 
 
+class _ConfigLoader(yaml.SafeLoader):
+    """Safe YAML without aliases (no "billion laughs", no recursive structures) and
+    without duplicate keys (a repeated key is an error, not "the last one wins")."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(
+                None,
+                None,
+                f"YAML aliases (*{event.anchor}) are not allowed in vinelpr files; "
+                "write the value out",
+                event.start_mark,
+            )
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=deep)
+                try:
+                    duplicate = key in seen
+                except TypeError:  # unhashable: the base class reports it
+                    continue
+                if duplicate:
+                    raise yaml.constructor.ConstructorError(
+                        "while reading a mapping",
+                        node.start_mark,
+                        f"duplicate key {key!r}",
+                        key_node.start_mark,
+                    )
+                seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def parse_yaml(text: str) -> Any:
+    """Parse YAML text safely: no aliases, no duplicate keys (``yaml.YAMLError`` otherwise)."""
+    return yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+def yaml_error_text(error: yaml.YAMLError) -> str:
+    """One line for a YAML error: the problem and where (``duplicate key 'a' (line 2, column 1)``)."""
+    if isinstance(error, yaml.MarkedYAMLError):
+        mark = error.problem_mark or error.context_mark
+        problem = error.problem or error.context or "invalid YAML"
+        if mark is not None:
+            return f"{problem} (line {mark.line + 1}, column {mark.column + 1})"
+        return str(problem)
+    return " ".join(str(error).split())
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Parse ``a.b.c=value`` into ``(["a", "b", "c"], value)``.
 
@@ -130,9 +283,11 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if any(not part for part in parts):
         raise ConfigError(f"override {text!r} has an empty key in its path")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = parse_yaml(raw) if raw.strip() else ""
     except yaml.YAMLError as exc:
-        raise ConfigError(f"override {key}: value {raw!r} is not valid YAML ({exc})") from exc
+        raise ConfigError(
+            f"override {key}: value {raw!r} is not valid YAML ({yaml_error_text(exc)})"
+        ) from None
     return parts, value
 
 
@@ -183,10 +338,11 @@ def read_yaml_mapping(path: str | Path, what: str = "configuration") -> dict[str
     file = Path(path)
     if not file.is_file():
         raise ConfigError(f"{what} file not found: {file}")
+    text = read_text_file(file, what, ConfigError)
     try:
-        loaded = yaml.safe_load(file.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise ConfigError(f"cannot read {what} {file}: {exc}") from exc
+        loaded = parse_yaml(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"cannot read {what} {file}: {yaml_error_text(exc)}") from None
     if loaded is None:
         return {}
     if not isinstance(loaded, dict):
@@ -201,7 +357,7 @@ def config_to_dict(config: BaseModel) -> dict[str, Any]:
 
 def save_config(config: BaseModel, path: str | Path) -> Path:
     """Write the resolved configuration as YAML, atomically."""
-    text = yaml.safe_dump(config_to_dict(config), sort_keys=False)
+    text = yaml.dump(config_to_dict(config), Dumper=_NoAliasDumper, sort_keys=False)
     return atomic_write_text(path, text)
 
 

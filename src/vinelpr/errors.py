@@ -38,3 +38,19 @@ class CalibrationError(VinelprError):
 
 class BundleError(VinelprError):
     """A map bundle is missing, truncated, corrupt, of another format or version."""
+
+
+class OutputError(VinelprError):
+    """An output path cannot be written (a missing or read-only folder, a file in the way)."""
+
+
+class LockError(VinelprError):
+    """A folder or file is being written by another vinelpr process (or a stale lock is left)."""
+
+
+class ChecksumError(VinelprError):
+    """A file does not match the SHA-256 recorded beside it (corrupt or edited)."""
+
+
+class NonFiniteError(VinelprError):
+    """A loss, gradient, weight or descriptor is NaN or infinite."""

@@ -1,4 +1,5 @@
-"""Small helpers shared by several modules: atomic file writes and thread control."""
+"""Small helpers shared by several modules: atomic file writes, checked text reads,
+output checks and thread control."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import BinaryIO
+
+from vinelpr.errors import OutputError, VinelprError
 
 
 @contextlib.contextmanager
@@ -43,14 +47,67 @@ def _current_umask() -> int:
     return mask
 
 
+def _write_all(handle: BinaryIO, data: bytes) -> None:
+    """Write every byte of ``data`` to an open file (one place for every atomic write)."""
+    handle.write(data)
+
+
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically and return the path."""
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as handle:
-            handle.write(data)
+            _write_all(handle, data)
             handle.flush()
             os.fsync(handle.fileno())
     return Path(path)
+
+
+def read_text_file(
+    path: str | os.PathLike[str],
+    what: str,
+    error: type[Exception] = VinelprError,
+    encoding: str = "utf-8",
+) -> str:
+    """The text of ``path``; a missing or unreadable file and bytes that are not
+    ``encoding`` text raise ``error`` naming ``what`` the file is and the file."""
+    file = Path(path)
+    try:
+        data = file.read_bytes()
+    except OSError as exc:
+        raise error(f"cannot read {what} {file}: {exc.strerror or exc}") from None
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise error(
+            f"{what} {file} is not {encoding.upper().replace('-SIG', '')} text (byte "
+            f"0x{data[exc.start]:02x} on line {line}); save it as UTF-8"
+        ) from None
+
+
+def check_writable(path: str | os.PathLike[str], what: str = "output") -> Path:
+    """Make sure ``path`` can be written before any long work starts.
+
+    Its folder is created when missing; a file (not a folder) named ``path`` may be
+    replaced. Raises :class:`OutputError` for a path that is a folder, a folder that
+    cannot be created (a file in the way) or one that cannot be written to.
+    """
+    target = Path(path)
+    if target.is_dir():
+        raise OutputError(f"{what} {target} is a folder; give a file name")
+    parent = target.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".probe", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OutputError(
+            f"cannot write {what} {target}: {exc.strerror or exc}"
+            + (f" ({exc.filename})" if exc.filename else "")
+            + "; choose another output path"
+        ) from None
+    return target
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8") -> Path:

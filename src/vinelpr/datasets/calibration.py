@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from vinelpr.config import parse_yaml, yaml_error_text
 from vinelpr.errors import CalibrationError
 from vinelpr.geometry import check_rigid_transform
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_text, read_text_file
 
 CALIBRATION_FILE = "calibration.yaml"
 _PREFIX = "T_common_"
@@ -62,10 +63,11 @@ def read_calibration_yaml(
     missing file, a malformed entry or a matrix that is not rigid.
     """
     path = _calibration_file(root_or_path, site)
+    text = read_text_file(path, "calibration", CalibrationError)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise CalibrationError(f"cannot read calibration {path}: {exc}") from exc
+        data = parse_yaml(text)
+    except yaml.YAMLError as exc:
+        raise CalibrationError(f"cannot read calibration {path}: {yaml_error_text(exc)}") from None
     if not isinstance(data, Mapping):
         raise CalibrationError(f"calibration {path}: expected a mapping of T_common_<sensor>")
     common = data.get("common_frame")

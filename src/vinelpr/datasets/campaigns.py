@@ -20,8 +20,9 @@ from pathlib import Path
 
 import yaml
 
+from vinelpr.config import parse_yaml, yaml_error_text
 from vinelpr.errors import DatasetError
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_text, read_text_file
 
 CAMPAIGNS_FILE = "campaigns.yaml"
 
@@ -70,12 +71,13 @@ def read_campaigns_yaml(path: str | os.PathLike[str]) -> dict[str, Campaign]:
     Stages outside :data:`STAGES` are kept as written (callers may warn about them).
     """
     path = Path(path)
+    text = read_text_file(path, "campaign table", DatasetError)
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise DatasetError(f"cannot read campaign table {path}: {exc}") from exc
+        data = parse_yaml(text)
     except yaml.YAMLError as exc:
-        raise DatasetError(f"campaign table {path} is not valid YAML: {exc}") from exc
+        raise DatasetError(
+            f"campaign table {path} is not valid YAML: {yaml_error_text(exc)}"
+        ) from None
     if data is None:
         return {}
     if not isinstance(data, Mapping) or not isinstance(data.get("campaigns", {}), Mapping):

@@ -35,6 +35,7 @@ from vinelpr.datasets.manifest import Manifest
 from vinelpr.datasets.report import SCAN_WITHOUT_POSE, LoadReport
 from vinelpr.datasets.scanfiles import SCAN_EXTENSIONS, list_cloud_files
 from vinelpr.errors import DatasetError
+from vinelpr.utils import read_text_file
 
 LAYOUT = "generic"
 POSE_FILES: tuple[str, ...] = ("poses.txt", "poses.csv")
@@ -115,10 +116,8 @@ def read_pose_file(path: Path, plane: str = "xy") -> tuple[str, np.ndarray, np.n
     """
     if plane not in ("xy", "xz"):
         raise DatasetError(f"plane must be 'xy' or 'xz', got {plane!r}")
-    try:
-        lines = [line for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
-    except OSError as exc:
-        raise DatasetError(f"cannot read pose file {path}: {exc}") from exc
+    text = read_text_file(path, "pose file", DatasetError)
+    lines = [line for line in text.splitlines() if line.strip()]
     if not lines:
         raise DatasetError(f"pose file {path} is empty")
     header: list[str] | None = None
@@ -167,9 +166,10 @@ def read_pose_file(path: Path, plane: str = "xy") -> tuple[str, np.ndarray, np.n
 
 
 def _read_times(path: Path, count: int) -> np.ndarray:
+    text = read_text_file(path, "scan times", DatasetError)
     try:
-        values = np.array(path.read_text(encoding="utf-8").split(), dtype=np.float64)
-    except (OSError, ValueError) as exc:
+        values = np.array(text.split(), dtype=np.float64)
+    except ValueError as exc:
         raise DatasetError(f"cannot read scan times {path}: {exc}") from exc
     if len(values) != count:
         raise DatasetError(f"{path} has {len(values)} times for {count} scans")

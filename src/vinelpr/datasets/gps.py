@@ -26,6 +26,7 @@ import numpy as np
 
 from vinelpr.errors import GpsError
 from vinelpr.io import latlon_to_utm
+from vinelpr.utils import read_text_file
 
 #: Default maximum time between a scan and the GPS fix(es) used for its position.
 DEFAULT_MAX_GAP_S = 0.5
@@ -108,10 +109,7 @@ def read_gps_csv(path: str | os.PathLike[str], status_convention: str = "nmea") 
     if status_convention not in ("nmea", "navsat"):
         raise GpsError(f"unknown GPS status convention {status_convention!r}")
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise GpsError(f"cannot read GPS file {path}: {exc}") from exc
+    text = read_text_file(path, "GPS file", GpsError, encoding="utf-8-sig")
     lines = [line for line in text.splitlines() if line.strip()]
     if not lines:
         empty_i, empty_f = np.zeros(0, dtype=np.int64), np.zeros(0)

@@ -35,7 +35,7 @@ from typing import Any, overload
 import numpy as np
 
 from vinelpr.errors import DatasetError
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_text, read_text_file
 
 STRING_COLUMNS: tuple[str, ...] = (
     "dataset",
@@ -345,10 +345,7 @@ class Manifest:
     def from_csv(cls, path: str | os.PathLike[str]) -> Manifest:
         """Read a manifest CSV written by :meth:`to_csv` (relative paths resolve against it)."""
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise DatasetError(f"cannot read manifest {path}: {exc}") from exc
+        text = read_text_file(path, "manifest", DatasetError)
         rows = list(csv.reader(io.StringIO(text)))
         if not rows:
             raise DatasetError(f"manifest {path} is empty (no header)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,11 +12,35 @@ from vinelpr.errors import VinelprError
 __all__ = ["VoxelGroups", "group_by_voxel", "voxel_downsample", "voxel_indices"]
 
 
+#: Largest |voxel index| accepted: far inside int64, so the float -> int cast is exact.
+_MAX_INDEX = 2.0**52
+
+
+def _check_voxel_size(voxel_size: float) -> None:
+    if not (math.isfinite(voxel_size) and voxel_size > 0):
+        raise VinelprError(f"voxel_size must be a positive finite number, got {voxel_size}")
+
+
+def _grid(columns: np.ndarray) -> np.ndarray:
+    """``floor`` of scaled coordinates as int64, refusing what int64 cannot hold.
+
+    The check runs on the floats, before the cast: a NaN, an infinity or an index
+    beyond 2**52 (a voxel size of 1e-300, or a coordinate of 1e300) would otherwise
+    become an arbitrary integer and silently merge or scatter the points.
+    """
+    # min / max propagate NaN, and a NaN comparison is False: one test covers all cases.
+    if columns.size and not (-_MAX_INDEX <= columns.min() and columns.max() <= _MAX_INDEX):
+        raise VinelprError(
+            "voxel indices overflow (non-finite coordinates, or a voxel size far too small "
+            "for the cloud's extent); check units and voxel_size"
+        )
+    return columns.astype(np.int64)
+
+
 def voxel_indices(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
     """Integer voxel index ``floor(p / voxel_size)`` of each point, int64 (N, 3)."""
-    if not voxel_size > 0:
-        raise VinelprError(f"voxel_size must be positive, got {voxel_size}")
-    return np.floor(np.asarray(xyz, dtype=np.float64) / voxel_size).astype(np.int64)
+    _check_voxel_size(voxel_size)
+    return _grid(np.floor(np.asarray(xyz, dtype=np.float64) / voxel_size))
 
 
 @dataclass(frozen=True)
@@ -56,8 +81,7 @@ def _sort_keys(keys: np.ndarray) -> np.ndarray:
 
 def group_by_voxel(xyz: np.ndarray, voxel_size: float) -> VoxelGroups:
     """Group points by the voxel of side ``voxel_size`` they fall in."""
-    if not voxel_size > 0:
-        raise VinelprError(f"voxel_size must be positive, got {voxel_size}")
+    _check_voxel_size(voxel_size)
     n = int(np.shape(xyz)[0])
     if n == 0:
         empty = np.zeros(0, dtype=np.int64)
@@ -66,17 +90,15 @@ def group_by_voxel(xyz: np.ndarray, voxel_size: float) -> VoxelGroups:
     columns = np.floor(
         np.ascontiguousarray(np.asarray(xyz)[:, :3].T, dtype=np.float64) / voxel_size
     )
-    grid = columns.astype(np.int64)
-    keys = np.zeros(n, dtype=np.int64)
-    capacity = 1.0
-    for axis in range(3):
-        low, high = grid[axis].min(), grid[axis].max()
-        extent = int(high - low) + 1
-        capacity *= extent
-        keys *= extent
-        keys += grid[axis] - low
-    if capacity >= 2.0**62:
+    grid = _grid(columns)
+    lows = grid.min(axis=1)
+    extents = [int(high - low) + 1 for low, high in zip(lows, grid.max(axis=1), strict=True)]
+    if math.prod(float(extent) for extent in extents) >= 2.0**62:
         raise VinelprError("cloud extent too large for the voxel grid; check units and voxel_size")
+    keys = np.zeros(n, dtype=np.int64)
+    for axis in range(3):
+        keys *= extents[axis]
+        keys += grid[axis] - lows[axis]
     order = _sort_keys(keys)
     sorted_keys = keys[order]
     is_start = np.empty(n, dtype=bool)
