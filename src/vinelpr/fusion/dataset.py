@@ -26,9 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from vinelpr.config import FusionConfig
-from vinelpr.errors import CalibrationError, DatasetError
+from vinelpr.errors import CalibrationError, DatasetError, VinelprError
 from vinelpr.fusion.early import fuse_livox_velodyne, point_range
 from vinelpr.fusion.pairing import pair_by_timestamp
+from vinelpr.io.arrays import load_npz
 from vinelpr.utils import atomic_path, atomic_write_text
 
 __all__ = ["FUSED_SENSOR", "FuseReport", "fuse_dataset", "relative_extrinsic"]
@@ -128,9 +129,9 @@ def _read_existing_stats(task: _PairTask, range_mode: str) -> dict | None:
             os.stat(task.livox).st_mtime_ns, os.stat(task.velodyne).st_mtime_ns
         ):
             return None
-        with np.load(target, allow_pickle=False) as data:
-            return _cloud_stats(data["points"], data["source"], range_mode, task.stage)
-    except (OSError, ValueError, KeyError, EOFError):
+        data = load_npz(target, error=DatasetError)
+        return _cloud_stats(data["points"], data["source"], range_mode, task.stage)
+    except (OSError, KeyError, VinelprError):  # unreadable or truncated: fused again
         return None
 
 
@@ -181,8 +182,8 @@ def _write_pictures(tasks: list[_PairTask], out_root: Path, config: FusionConfig
     for task in tasks:
         first_per_stage.setdefault(task.stage, task)
     for stage, task in first_per_stage.items():
-        with np.load(task.target, allow_pickle=False) as data:
-            points, source = data["points"], data["source"]
+        data = load_npz(task.target, error=DatasetError)
+        points, source = data["points"], data["source"]
         plot_fused_cloud(
             points,
             source,

@@ -25,7 +25,6 @@ from __future__ import annotations
 import io
 import os
 import warnings
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import numpy as np
 
 from vinelpr.errors import CloudFormatError
 from vinelpr.io._fields import INTENSITY_ALIASES, assemble
+from vinelpr.io.arrays import load_npz, npy_from_bytes
 from vinelpr.io.csv_cloud import csv_text, read_csv
 from vinelpr.io.pcd import PCD_FORMATS, pcd_bytes, read_pcd
 from vinelpr.io.ply import ply_bytes, read_ply
@@ -102,38 +102,24 @@ def _from_array(path: Path, array: np.ndarray, what: str) -> np.ndarray:
 
 
 def _read_npy(path: Path, data: bytes) -> np.ndarray:
-    try:
-        array = np.load(io.BytesIO(data), allow_pickle=False)
-    except ValueError as err:
-        raise CloudFormatError(f"{path}: not a loadable .npy array (no pickles): {err}") from err
-    if not isinstance(array, np.ndarray):
-        raise CloudFormatError(f"{path}: not a .npy array file")
-    return _from_array(path, array, "the array")
+    return _from_array(path, npy_from_bytes(data, path), "the array")
 
 
 def _read_npz(path: Path, data: bytes) -> np.ndarray:
-    try:
-        archive = np.load(io.BytesIO(data), allow_pickle=False)
-    except (ValueError, OSError, EOFError) as err:
-        raise CloudFormatError(f"{path}: not a loadable .npz archive (no pickles): {err}") from err
-    if not isinstance(archive, np.lib.npyio.NpzFile):
+    if data.startswith(b"\x93NUMPY"):
         raise CloudFormatError(f"{path}: not an .npz archive (it holds a single .npy array)")
-    with archive:
-        keys = list(archive.files)
-        if "points" in keys:
-            key = "points"
-        elif len(keys) == 1:
-            key = keys[0]
-        else:
-            raise CloudFormatError(
-                f"{path}: .npz holds {keys or 'no arrays'}; expected a 'points' array "
-                "or exactly one array"
-            )
-        try:
-            array = archive[key]
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as err:
-            raise CloudFormatError(f"{path}: cannot load array {key!r}: {err}") from err
-    return _from_array(path, array, f"array {key!r}")
+    arrays = load_npz(data, name=path)
+    keys = list(arrays)
+    if "points" in keys:
+        key = "points"
+    elif len(keys) == 1:
+        key = keys[0]
+    else:
+        raise CloudFormatError(
+            f"{path}: .npz holds {keys or 'no arrays'}; expected a 'points' array "
+            "or exactly one array"
+        )
+    return _from_array(path, arrays[key], f"array {key!r}")
 
 
 _READERS = {

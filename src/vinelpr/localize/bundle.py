@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from vinelpr.errors import BundleError
+from vinelpr.io.arrays import load_npz
 from vinelpr.utils import atomic_path
 
 if TYPE_CHECKING:
@@ -61,6 +62,8 @@ MODEL = "model.pt"
 HEAD = "head.pt"
 DATABASE = "database.npz"
 _TEXT_COLUMNS = ("site", "campaign", "stage", "run", "sensor", "path")
+#: Largest map database read (descriptors and columns together).
+MAX_DATABASE_BYTES = 4 << 30
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,16 @@ class MapDatabase:
                 raise BundleError(f"map column {name!r} must have {n} entries")
         if len(np.unique(self.ids)) != n:
             raise BundleError("map scan ids are not unique")
+        for name in ("descriptors", "easting", "northing"):
+            values = np.asarray(getattr(self, name))
+            if values.dtype.kind not in "fiu":
+                raise BundleError(f"map column {name!r} is not numeric ({values.dtype})")
+            bad = ~np.isfinite(values.reshape(n, -1)).all(axis=1)
+            if bad.any():
+                raise BundleError(
+                    f"{int(bad.sum())} of {n} map scans have a NaN or infinite {name} "
+                    f"(first: id {int(np.asarray(self.ids)[np.flatnonzero(bad)[0]])})"
+                )
 
     def __len__(self) -> int:
         return int(self.descriptors.shape[0])
@@ -318,6 +331,24 @@ class _Reader:
         if not isinstance(members, dict) or not {CONFIG, MODEL, DATABASE} <= set(members):
             raise BundleError(f"{path}: manifest lists no {CONFIG}, {MODEL} and {DATABASE}")
         self.members: dict[str, str] = members
+        self._check_sizes()
+
+    def _check_sizes(self) -> None:
+        """Bundles store their members uncompressed: a member is never larger than the
+        file, so nothing is inflated before its checksum is known to match."""
+        size = self.path.stat().st_size
+        for info in self.archive.infolist():
+            if info.compress_type != zipfile.ZIP_STORED or info.file_size != info.compress_size:
+                raise BundleError(
+                    f"{self.path}: member {info.filename!r} is compressed "
+                    f"({info.compress_size} bytes declared to inflate to {info.file_size}); "
+                    "vinelpr bundles store their members uncompressed (corrupt or forged file)"
+                )
+            if info.file_size > size:
+                raise BundleError(
+                    f"{self.path}: member {info.filename!r} declares {info.file_size} bytes, more "
+                    f"than the whole file ({size}): truncated or corrupt"
+                )
 
     def _raw(self, name: str) -> bytes:
         try:
@@ -342,11 +373,18 @@ class _Reader:
             raise BundleError(f"{self.path}: member {name!r} is not valid JSON: {exc}") from None
 
     def database(self, zone: str) -> MapDatabase:
+        arrays = load_npz(
+            self.read(DATABASE),
+            name=f"{self.path}: {DATABASE}",
+            max_bytes=MAX_DATABASE_BYTES,
+            compressed=False,
+            error=BundleError,
+        )
         try:
-            with np.load(io.BytesIO(self.read(DATABASE)), allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
             return MapDatabase(zone=zone, **arrays)
-        except (ValueError, OSError, EOFError, TypeError, zipfile.BadZipFile) as exc:
+        except BundleError as exc:
+            raise BundleError(f"{self.path}: {DATABASE}: {exc}") from None
+        except TypeError as exc:
             raise BundleError(f"{self.path}: {DATABASE} malformed: {exc}") from None
 
     def close(self) -> None:
@@ -388,6 +426,7 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
         if extrinsics is not None:
             extrinsic = np.asarray(extrinsics["T_livox_velodyne"], dtype=np.float64)
         zone = str(config.get("zone") or "")
+        _check_settings(config, source)
         return MapBundle(
             model_name=str(_config_field(model, "name", str, source)),
             model_config=_config_field(model, "config", dict, source),
@@ -410,6 +449,31 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
         raise BundleError(f"{source}: {CONFIG} malformed: {exc!r}") from None
     finally:
         reader.close()
+
+
+def _check_settings(config: dict[str, Any], source: Path) -> None:
+    """Validate the settings a localiser uses (an edited ``config.json`` fails here, before
+    any scan is read, with the key named)."""
+    from vinelpr.config import FusionConfig, validate_config
+    from vinelpr.errors import ConfigError
+    from vinelpr.preprocess.backbone import ModelInputConfig
+
+    sections = [("input_config", ModelInputConfig, config.get("input_config"))]
+    if config.get("fusion") is not None:
+        sections.append(("fusion", FusionConfig, config.get("fusion")))
+    for key, schema, value in sections:
+        if not isinstance(value, dict):
+            raise BundleError(f"{source}: {CONFIG} field {key!r} missing or not an object")
+        try:
+            validate_config(value, schema)
+        except ConfigError as exc:
+            detail = str(exc).removeprefix("invalid configuration: ")
+            raise BundleError(
+                f"{source}: {CONFIG} {key} is invalid: {detail} (was the bundle edited?)"
+            ) from None
+    scale = config.get("distance_scale", 1.0)
+    if not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+        raise BundleError(f"{source}: {CONFIG} distance_scale {scale!r} is not a positive number")
 
 
 def _read_head(data: bytes, source: Path) -> RerankHead:

@@ -15,7 +15,6 @@ import json
 import os
 import re
 import shutil
-import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from vinelpr.config import config_hash
+from vinelpr.io.arrays import load_npz
 from vinelpr.utils import atomic_path
 
 __all__ = ["CacheInfo", "CacheStats", "CloudCache", "default_cache_dir"]
@@ -120,10 +120,11 @@ class CloudCache:
         if not entry.is_file():
             return None
         try:
-            with np.load(entry, allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
+            arrays = load_npz(entry, compressed=False)
             header = json.loads(arrays.pop(_HEADER_KEY).tobytes().decode("utf-8"))
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, UnicodeDecodeError):
+            if not isinstance(header, dict):
+                raise ValueError("cache header is not an object")
+        except (OSError, ValueError, KeyError, UnicodeDecodeError):  # VinelprError is a ValueError
             self.stats.rebuilt += 1
             return None
         expected = {
