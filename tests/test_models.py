@@ -219,7 +219,8 @@ def test_checkpoint_round_trip(tmp_path: Path) -> None:
         model.pool.p.fill_(2.5)
         model.up4.bn.running_mean.uniform_()
     path = save_checkpoint(tmp_path / "ckpt" / "m.pt", model, extra={"epoch": 3, "recall": 0.9})
-    assert [p.name for p in path.parent.iterdir()] == ["m.pt"]  # no temporary left behind
+    names = sorted(p.name for p in path.parent.iterdir())
+    assert names == ["m.pt", "m.pt.sha256"]  # no temporary left behind
     loaded, payload = load_checkpoint(path)
     assert type(loaded) is type(model) and not loaded.training
     assert payload["model"] == "minkunext_vine" and payload["extra"]["epoch"] == 3

@@ -89,7 +89,8 @@ def test_save_and_load_round_trip(tmp_path):
     torch.testing.assert_close(loaded(q, d), head(q, d))
     payload = torch.load(path, weights_only=True)  # plain data only
     assert payload["format"] == HEAD_FORMAT and payload["format_version"] == 1
-    assert [p.name for p in path.parent.iterdir()] == ["rerank.pt"]  # no temp files left
+    names = sorted(p.name for p in path.parent.iterdir())
+    assert names == ["rerank.pt", "rerank.pt.sha256"]  # no temp files left
 
 
 def test_bad_head_files(tmp_path):

@@ -44,10 +44,10 @@ __all__ = [
     "load_config",
     "parse_override",
     "parse_yaml",
-    "yaml_error_text",
     "read_yaml_mapping",
     "save_config",
     "validate_config",
+    "yaml_error_text",
 ]
 
 
@@ -182,9 +182,7 @@ class PreprocessConfig(StrictModel):
 
     max_range: float = Field(60.0, gt=0.0, le=MAX_RANGE_M)
     scale: float = Field(60.0, gt=0.0, le=MAX_RANGE_M)
-    quantization: float = Field(
-        0.01, ge=1e-5, le=1.0, description="voxel size in normalised units"
-    )
+    quantization: float = Field(0.01, ge=1e-5, le=1.0, description="voxel size in normalised units")
     use_intensity: bool = False
 
 
@@ -250,11 +248,11 @@ class _ConfigLoader(yaml.SafeLoader):
 
 def parse_yaml(text: str) -> Any:
     """Parse YAML text safely: no aliases, no duplicate keys (``yaml.YAMLError`` otherwise)."""
-    return yaml.load(text, Loader=_ConfigLoader)  # noqa: S506 - a SafeLoader subclass
+    return yaml.load(text, Loader=_ConfigLoader)
 
 
 def yaml_error_text(error: yaml.YAMLError) -> str:
-    """One line for a YAML error: the problem and where (``duplicate key 'a' (line 2, column 1)``)."""
+    """One line for a YAML error: the problem and where it is (line, column)."""
     if isinstance(error, yaml.MarkedYAMLError):
         mark = error.problem_mark or error.context_mark
         problem = error.problem or error.context or "invalid YAML"

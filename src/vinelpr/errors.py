@@ -53,4 +53,9 @@ class ChecksumError(VinelprError):
 
 
 class NonFiniteError(VinelprError):
-    """A loss, gradient, weight or descriptor is NaN or infinite."""
+    """A loss, gradient, weight or descriptor is NaN or infinite (``row``: the first bad
+    row of an array, when known)."""
+
+    def __init__(self, message: str, row: int | None = None) -> None:
+        super().__init__(message)
+        self.row = row

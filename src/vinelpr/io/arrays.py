@@ -167,4 +167,6 @@ def load_npz(
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as exc:
         if isinstance(exc, error):
             raise
-        raise error(f"{shown}: not a loadable .npz archive (truncated or corrupt?): {exc}") from None
+        raise error(
+            f"{shown}: not a loadable .npz archive (truncated or corrupt?): {exc}"
+        ) from None

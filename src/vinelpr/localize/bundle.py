@@ -21,7 +21,6 @@ truncated or corrupt file is a :class:`~vinelpr.errors.BundleError`.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import io
 import json
 import os
@@ -34,7 +33,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
 from vinelpr.errors import BundleError
+from vinelpr.finite import require_finite_state
 from vinelpr.io.arrays import load_npz
 from vinelpr.utils import atomic_path
 
@@ -252,15 +253,13 @@ class MapInfo:
 
 
 def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
+    return sha256_bytes(data)
 
 
 def _torch_bytes(payload: Any) -> bytes:
-    import torch
+    from vinelpr.models.checkpoint import torch_bytes
 
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    return buffer.getvalue()
+    return torch_bytes(payload)
 
 
 def _head_bytes(head: RerankHead) -> bytes:
@@ -282,6 +281,7 @@ def write_bundle(path: str | os.PathLike[str], bundle: MapBundle) -> Path:
     """Write ``bundle`` to ``path`` atomically (an uncompressed zip, see the module doc)."""
     from vinelpr import __version__
 
+    require_finite_state(bundle.state_dict, f"map bundle {path}")
     members = {
         CONFIG: json.dumps(bundle.config_dict(), indent=2, allow_nan=False).encode("utf-8"),
         MODEL: _torch_bytes({k: v.detach().cpu() for k, v in bundle.state_dict.items()}),
@@ -302,6 +302,7 @@ def write_bundle(path: str | os.PathLike[str], bundle: MapBundle) -> Path:
             archive.writestr(MANIFEST, json.dumps(manifest, indent=2) + "\n")
             for name, data in members.items():
                 archive.writestr(name, data)
+    write_checksum(target)
     return target
 
 
@@ -403,6 +404,8 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
     import torch
 
     source = Path(path)
+    if source.is_file():
+        verify_checksum(source, "map bundle")
     reader = _Reader(source)
     try:
         config = reader.json(CONFIG)

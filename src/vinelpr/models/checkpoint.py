@@ -7,11 +7,13 @@ A checkpoint is a ``torch.save`` of plain data (loadable with ``weights_only=Tru
      "state_dict": {...}, "extra": {...}}
 
 ``extra`` holds whatever the caller adds (epoch, optimiser state, metrics): plain Python
-types and tensors only.
+types and tensors only. Weights holding NaN or infinity are never saved. Beside the file,
+``<name>.sha256`` records its digest; a checkpoint that no longer matches it is refused.
 """
 
 from __future__ import annotations
 
+import io
 import os
 import pickle
 import zipfile
@@ -20,9 +22,11 @@ from typing import Any
 
 import torch
 
+from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
 from vinelpr.errors import ConfigError, VinelprError
+from vinelpr.finite import require_finite_state
 from vinelpr.models.base import DescriptorModel
-from vinelpr.utils import atomic_path
+from vinelpr.utils import atomic_write_bytes
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -31,6 +35,7 @@ __all__ = [
     "load_checkpoint",
     "read_checkpoint",
     "save_checkpoint",
+    "torch_bytes",
 ]
 
 CHECKPOINT_FORMAT = "vinelpr-model"
@@ -48,24 +53,35 @@ def save_checkpoint(
     """Write ``model`` (name, config, weights) and ``extra`` to ``path`` atomically."""
     if not isinstance(model, DescriptorModel):
         raise CheckpointError(f"cannot checkpoint a {type(model).__name__}: not a vinelpr model")
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    target = Path(path)
+    require_finite_state(state, f"{target}")
     payload = {
         "format": CHECKPOINT_FORMAT,
         "format_version": CHECKPOINT_VERSION,
         "model": model.name,
         "config": model.config_dict(),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "state_dict": state,
         "extra": dict(extra or {}),
     }
-    target = Path(path)
-    with atomic_path(target) as tmp:
-        torch.save(payload, tmp)
-        try:  # what cannot be read back without running code never replaces the target
-            torch.load(tmp, map_location="cpu", weights_only=True)
-        except pickle.UnpicklingError as exc:
-            raise CheckpointError(
-                f"{target}: extra must hold plain Python values and tensors only ({exc})"
-            ) from None
+    data = torch_bytes(payload)
+    try:  # what cannot be read back without running code never replaces the target
+        torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            f"{target}: extra must hold plain Python values and tensors only ({exc})"
+        ) from None
+    atomic_write_bytes(target, data)
+    write_checksum(target, sha256_bytes(data))
     return target
+
+
+def torch_bytes(payload: Any) -> bytes:
+    """``torch.save`` into memory: the file itself is then written by one atomic write,
+    so a full disk is a plain ``OSError`` and never a half-written checkpoint."""
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return buffer.getvalue()
 
 
 def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -73,6 +89,7 @@ def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     source = Path(path)
     if not source.is_file():
         raise CheckpointError(f"{source}: checkpoint file not found")
+    verify_checksum(source, "checkpoint")
     try:
         payload = torch.load(source, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:

@@ -19,7 +19,8 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from vinelpr.errors import VinelprError
+from vinelpr.errors import NonFiniteError, VinelprError
+from vinelpr.finite import require_finite_rows
 
 if TYPE_CHECKING:
     import torch
@@ -156,7 +157,9 @@ class ModelDescriber:
             self.model.train(was_training)
         if not out:
             return np.zeros((0, int(getattr(self.model, "descriptor_dim", 0))), np.float32)
-        return np.concatenate(out).astype(np.float32)
+        descriptors = np.concatenate(out).astype(np.float32)
+        require_finite_rows(descriptors, "descriptors")
+        return descriptors
 
     def describe_clouds(self, clouds: Iterable[np.ndarray]) -> np.ndarray:
         """Descriptors (N, D) of raw metric clouds."""
@@ -195,5 +198,15 @@ def describe_manifest(
         from vinelpr.io import read_cloud
 
         reader = read_cloud
-    paths = tqdm(manifest.column("path"), desc="describe", unit="scan", disable=not progress)
-    return describer.describe_clouds(reader(str(path)) for path in paths)
+    names = manifest.column("path")
+    paths = tqdm(names, desc="describe", unit="scan", disable=not progress)
+    try:
+        descriptors = describer.describe_clouds(reader(str(path)) for path in paths)
+    except NonFiniteError as exc:
+        if exc.row is None:
+            raise
+        raise NonFiniteError(
+            f"the descriptor of scan {names[exc.row]} holds NaN or infinity ({exc})", exc.row
+        ) from None
+    require_finite_rows(descriptors, "scan descriptors", names)
+    return descriptors

@@ -20,9 +20,12 @@ from typing import Any
 import numpy as np
 import torch
 
+from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
 from vinelpr.errors import VinelprError
+from vinelpr.finite import require_finite_state
+from vinelpr.models.checkpoint import torch_bytes
 from vinelpr.rerank.head import RerankHead
-from vinelpr.utils import atomic_path
+from vinelpr.utils import atomic_write_bytes
 
 __all__ = ["HEAD_FORMAT", "HEAD_FORMAT_VERSION", "HeadFileError", "load_head", "save_head"]
 
@@ -39,19 +42,22 @@ def save_head(path: str | os.PathLike[str], head: RerankHead) -> Path:
     if not isinstance(head, RerankHead):
         raise HeadFileError(f"cannot save a {type(head).__name__} as a re-ranking head")
     keys = head.training_query_keys
+    state = {k: v.detach().cpu().clone() for k, v in head.state_dict().items()}
+    target = Path(path)
+    require_finite_state(state, f"re-ranking head {target}")
     payload = {
         "format": HEAD_FORMAT,
         "format_version": HEAD_FORMAT_VERSION,
         "config": json.dumps(head.config_dict()),
-        "state_dict": {k: v.detach().cpu().clone() for k, v in head.state_dict().items()},
+        "state_dict": state,
         "training_query_keys": torch.from_numpy(
             np.zeros(0, np.int64) if keys is None else np.asarray(keys, dtype=np.int64)
         ),
         "training": json.dumps(head.training_info, allow_nan=False),
     }
-    target = Path(path)
-    with atomic_path(target) as tmp:
-        torch.save(payload, tmp)
+    data = torch_bytes(payload)
+    atomic_write_bytes(target, data)
+    write_checksum(target, sha256_bytes(data))
     return target
 
 
@@ -67,6 +73,7 @@ def load_head(path: str | os.PathLike[str], device: str | torch.device = "cpu") 
     source = Path(path)
     if not source.is_file():
         raise HeadFileError(f"{source}: re-ranking head file not found")
+    verify_checksum(source, "re-ranking head")
     try:
         payload = torch.load(source, map_location="cpu", weights_only=True)
     except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
