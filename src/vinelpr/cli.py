@@ -6,6 +6,7 @@ and a missing optional dependency only affects the command that needs it.
 
 from __future__ import annotations
 
+import errno
 import sys
 from collections.abc import Callable
 from functools import wraps
@@ -20,18 +21,66 @@ from vinelpr.errors import VinelprError
 F = TypeVar("F", bound=Callable[..., Any])
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _os_error_message(exc: OSError) -> str:
+    """``cannot write /x/y: No space left on device (errno 28); free some space ...``."""
+    names = [name for name in (exc.filename, exc.filename2) if name]
+    where = " -> ".join(str(name) for name in names) or "a file"
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    hint = _OS_HINTS.get(exc.errno or 0, "check the path and its permissions, then run again")
+    return f"cannot access {where}: {reason}; {hint}"
+
+
+_OS_HINTS = {
+    errno.ENOSPC: "free some space (or write elsewhere) and run again",
+    errno.EDQUOT: "free some space (or write elsewhere) and run again",
+    errno.EACCES: "choose a folder you may write to (or fix its permissions)",
+    errno.EPERM: "choose a folder you may write to (or fix its permissions)",
+    errno.EROFS: "the file system is read-only: choose another folder",
+    errno.ENOTDIR: "a file stands where a folder is needed: choose another path",
+    errno.EEXIST: "a file stands where a folder is needed: choose another path",
+    errno.EISDIR: "a folder stands where a file is needed: choose another path",
+    errno.ENOENT: "check that the path exists",
+}
+
+
 def _friendly_errors(func: F) -> F:
-    """Turn vinelpr's own errors into a one-line message and exit status 1."""
+    """Turn bad input into one ``error:`` line and exit status 1.
+
+    vinelpr's own errors, operating-system errors (a full disk, a read-only or missing
+    folder), text that is not UTF-8 and configuration validation errors are reported
+    in one line; anything else is a bug and keeps its traceback.
+    """
+    from pydantic import ValidationError
 
     @wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
         except VinelprError as exc:
-            click.echo(f"error: {exc}", err=True)
-            sys.exit(1)
+            message = str(exc)
+        except OSError as exc:
+            message = _os_error_message(exc)
+        except UnicodeDecodeError as exc:
+            message = f"a file is not UTF-8 text ({exc}); save it as UTF-8"
+        except ValidationError as exc:
+            from vinelpr.config import format_validation_error
+
+            message = f"invalid settings: {format_validation_error(exc)}"
+        click.echo(f"error: {_one_line(message)}", err=True)
+        sys.exit(1)
 
     return wrapper  # type: ignore[return-value]
+
+
+force_option = click.option(
+    "--force",
+    is_flag=True,
+    help="Break a stale lock left by an interrupted vinelpr process on the output.",
+)
 
 
 config_option = click.option(
@@ -149,6 +198,16 @@ def simulate(
 @click.option("--run", "run_name", default="run1_01_v", show_default=True)
 @click.option("--max-scans", type=int, default=None, help="Stop after this many scans per topic.")
 @click.option("--list", "list_only", is_flag=True, help="List the bag's topics and exit.")
+@click.option(
+    "--append",
+    is_flag=True,
+    help="Add to a run that already holds an import (time ranges must not overlap).",
+)
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace a run that already holds an import (and break a stale lock).",
+)
 @_friendly_errors
 def import_bag(
     bags: tuple[Path, ...],
@@ -159,6 +218,8 @@ def import_bag(
     run_name: str,
     max_scans: int | None,
     list_only: bool,
+    append: bool,
+    force: bool,
 ) -> None:
     """Import ROS 1 / ROS 2 bags into the TEMPO-VINE export layout."""
     from vinelpr.io.bags import format_topics, list_topics, parse_topic_mapping
@@ -179,6 +240,8 @@ def import_bag(
         site=site,
         run_name=run_name,
         max_scans=max_scans,
+        append=append,
+        force=force,
     )
     click.echo(str(report))
 
@@ -332,7 +395,11 @@ def reproduce(
 @config_option
 @set_option
 @click.option("--workers", type=int, default=1, show_default=True)
-@click.option("--force", is_flag=True, help="Re-fuse scans whose fused file is up to date.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Re-fuse scans whose fused file is up to date (and break a stale lock).",
+)
 @click.option("--pictures", is_flag=True, help="Save a picture of one fused scan per stage.")
 @_friendly_errors
 def fuse(
@@ -367,8 +434,9 @@ def fuse(
 @config_option
 @set_option
 @click.option("--resume", is_flag=True, help="Continue runs/<run.name>/ from its last.pt.")
+@force_option
 @_friendly_errors
-def train(config_path: Path | None, overrides: tuple[str, ...], resume: bool) -> None:
+def train(config_path: Path | None, overrides: tuple[str, ...], resume: bool, force: bool) -> None:
     """Train a place-recognition backbone into runs/<run.name>/.
 
     Several processes: torchrun --nproc_per_node N -m vinelpr train --config ...
@@ -377,7 +445,7 @@ def train(config_path: Path | None, overrides: tuple[str, ...], resume: bool) ->
     from vinelpr.training import TrainingRunConfig, run_training
 
     config = load_config(config_path, overrides, schema=TrainingRunConfig)
-    run_training(config, resume=resume, echo=click.echo)
+    run_training(config, resume=resume, echo=click.echo, force=force)
 
 
 data_option = click.option(
@@ -412,6 +480,7 @@ device_option = click.option("--device", default="cpu", show_default=True)
 )
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None)
 @device_option
+@force_option
 @_friendly_errors
 def evaluate(
     run: Path,
@@ -421,6 +490,7 @@ def evaluate(
     rerank_head: Path | None,
     out: Path | None,
     device: str,
+    force: bool,
 ) -> None:
     """Evaluate a trained run: Recall@N and Recall@1%, per-query CSV, curves and maps."""
     from vinelpr.experiments.evaluate import evaluate_run
@@ -434,6 +504,7 @@ def evaluate(
         out_dir=out,
         device=device,
         echo=click.echo,
+        force=force,
     )
 
 
@@ -459,6 +530,7 @@ def rerank() -> None:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None)
 @device_option
+@force_option
 @_friendly_errors
 def rerank_train(
     run: Path,
@@ -472,6 +544,7 @@ def rerank_train(
     seed: int,
     out: Path | None,
     device: str,
+    force: bool,
 ) -> None:
     """Train a re-ranking head on the run's training scans and save it beside the run."""
     from vinelpr.experiments.evaluate import train_run_rerank_head
@@ -489,6 +562,7 @@ def rerank_train(
         out=out,
         device=device,
         echo=click.echo,
+        force=force,
     )
 
 
@@ -508,6 +582,7 @@ def cache() -> None:
 
 @cache.command("info")
 @cache_dir_option
+@_friendly_errors
 def cache_info(cache_dir: Path | None) -> None:
     """Show entries and size per preprocessing configuration."""
     from vinelpr.preprocess.cache import CloudCache, default_cache_dir
@@ -518,14 +593,16 @@ def cache_info(cache_dir: Path | None) -> None:
 @cache.command("clear")
 @cache_dir_option
 @click.option("--yes", is_flag=True, help="Do not ask for confirmation.")
-def cache_clear(cache_dir: Path | None, yes: bool) -> None:
+@force_option
+@_friendly_errors
+def cache_clear(cache_dir: Path | None, yes: bool, force: bool) -> None:
     """Delete every cached entry (the cache is always safe to delete)."""
     from vinelpr.preprocess.cache import CloudCache, default_cache_dir
 
     root = cache_dir or default_cache_dir()
     if not yes:
         click.confirm(f"delete the vinelpr cache entries under {root}?", abort=True)
-    click.echo(f"removed {CloudCache.clear(root)} entries from {root}")
+    click.echo(f"removed {CloudCache.clear(root, force=force)} entries from {root}")
 
 
 def _split_list(text: str | None) -> list[str] | None:
@@ -566,6 +643,7 @@ def map_group() -> None:
 )
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--device", default="cpu", show_default=True)
+@force_option
 @_friendly_errors
 def map_build(
     model: Path,
@@ -576,6 +654,7 @@ def map_build(
     rerank: Path | None,
     out: Path,
     device: str,
+    force: bool,
 ) -> None:
     """Describe the map scans with a trained model and write a bundle."""
     from vinelpr.localize import build_map
@@ -590,6 +669,7 @@ def map_build(
         out=out,
         device=device,
         echo=click.echo,
+        force=force,
     )
 
 
@@ -606,6 +686,7 @@ def map_build(
     help="Write here (default: replace BUNDLE atomically).",
 )
 @click.option("--device", default="cpu", show_default=True)
+@force_option
 @_friendly_errors
 def map_extend(
     bundle: Path,
@@ -615,6 +696,7 @@ def map_extend(
     stages: str | None,
     out: Path | None,
     device: str,
+    force: bool,
 ) -> None:
     """Add new runs to a map with its own model (old scans are not re-encoded)."""
     from vinelpr.localize import extend_map
@@ -628,6 +710,7 @@ def map_extend(
         out=out,
         device=device,
         echo=click.echo,
+        force=force,
     )
 
 

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from vinelpr.errors import ConfigError
-from vinelpr.utils import atomic_path, atomic_write_text, file_stamp
+from vinelpr.locking import held, lock_file, lock_folder
+from vinelpr.utils import atomic_path, atomic_write_text, check_writable, file_stamp
 
 __all__ = [
     "PROTOCOLS",
@@ -250,12 +251,28 @@ def evaluate_run(
     out_dir: Path | None = None,
     device: str = "cpu",
     echo: Echo = print,
+    force: bool = False,
 ):
-    """Evaluate a run with the protocol; write JSON, CSV and plots; return the result."""
+    """Evaluate a run with the protocol; write JSON, CSV and plots; return the result.
+    The run folder is locked meanwhile (``force`` breaks a stale lock)."""
+    loaded = load_run(run_or_checkpoint, device)
+    with lock_folder(loaded.run_dir, "run", force=force):
+        return _evaluate(loaded, data_root, sensor, protocol, rerank_head, out_dir, device, echo)
+
+
+def _evaluate(
+    loaded: LoadedRun,
+    data_root: Path | None,
+    sensor: str | None,
+    protocol: str,
+    rerank_head: str | Path | None,
+    out_dir: Path | None,
+    device: str,
+    echo: Echo,
+):
     from vinelpr.rerank import load_head
     from vinelpr.retrieval import evaluate_protocol, save_evaluation
 
-    loaded = load_run(run_or_checkpoint, device)
     manifest = load_scans(loaded.config, data_root, sensor)
     pairs = protocol_pairs(loaded.config, manifest, protocol)
     descriptors = describe_cached(loaded, manifest, echo)
@@ -282,12 +299,41 @@ def train_run_rerank_head(
     out: Path | None = None,
     device: str = "cpu",
     echo: Echo = print,
+    force: bool = False,
 ) -> Path:
-    """Mine candidates among the run's training scans, train a head, save it beside the run."""
+    """Mine candidates among the run's training scans, train a head, save it beside the run
+    (the run folder and the head file are locked meanwhile; ``force`` breaks stale locks)."""
+    loaded = load_run(run_or_checkpoint, device)
+    name = "rerank_" + "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
+    target = out or loaded.run_dir / f"{name}.pt"
+    if out is not None:
+        check_writable(target, "re-ranking head")
+    with held(
+        lock_folder(loaded.run_dir, "run", force=force),
+        lock_file(target, "re-ranking head", force=force),
+    ):
+        return _train_head(
+            loaded, target, data_root, sensor, inputs, k, epochs, batch_size, lr, seed, device, echo
+        )
+
+
+def _train_head(
+    loaded: LoadedRun,
+    target: Path,
+    data_root: Path | None,
+    sensor: str | None,
+    inputs: Sequence[str],
+    k: int,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    seed: int,
+    device: str,
+    echo: Echo,
+) -> Path:
     from vinelpr.rerank import RerankTrainConfig, save_head, train_rerank_head
     from vinelpr.retrieval.sets import manifest_rows
 
-    loaded = load_run(run_or_checkpoint, device)
     manifest = load_scans(loaded.config, data_root, sensor)
     train = training_scans(loaded.config, manifest)
     if not len(train):
@@ -315,8 +361,6 @@ def train_run_rerank_head(
         negative_radius=loaded.config.data.negative_radius,  # type: ignore[attr-defined]
         config=config,
     )
-    name = "rerank_" + "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
-    target = out or loaded.run_dir / f"{name}.pt"
     save_head(target, head)
     summary = {**report.to_dict(), "mined_on": scope}
     atomic_write_text(target.with_suffix(".json"), json.dumps(summary, indent=2) + "\n")

@@ -30,6 +30,7 @@ from vinelpr.errors import CalibrationError, DatasetError, VinelprError
 from vinelpr.fusion.early import fuse_livox_velodyne, point_range
 from vinelpr.fusion.pairing import pair_by_timestamp
 from vinelpr.io.arrays import load_npz
+from vinelpr.locking import lock_folder
 from vinelpr.utils import atomic_path, atomic_write_text
 
 __all__ = ["FUSED_SENSOR", "FuseReport", "fuse_dataset", "relative_extrinsic"]
@@ -210,15 +211,33 @@ def fuse_dataset(
     sensors); another folder receives a mirror of the layout with only the fused
     scans plus the GPS, campaign and calibration files, so it loads on its own.
     With ``pictures``, a picture of the first fused scan of each stage is saved as
-    ``fusion_<stage>.png`` in the output root.
+    ``fusion_<stage>.png`` in the output root. The output root is locked meanwhile;
+    ``force`` (re-fuse every pair) also breaks a stale lock left by a dead process.
     """
+    root = Path(root).resolve()
+    if not root.is_dir():
+        raise DatasetError(f"dataset root {root} does not exist or is not a folder")
+    out_root = Path(out).resolve() if out is not None else root
+    with lock_folder(out_root, "fused dataset", force=force):
+        return _fuse(
+            root, out_root, config or FusionConfig(), workers, force, progress, pictures, echo
+        )
+
+
+def _fuse(
+    root: Path,
+    out_root: Path,
+    config: FusionConfig,
+    workers: int,
+    force: bool,
+    progress: bool,
+    pictures: bool,
+    echo: Callable[[str], None] | None,
+) -> FuseReport:
     from tqdm.auto import tqdm
 
     from vinelpr.datasets import load_dataset, read_calibration_yaml
 
-    config = config or FusionConfig()
-    root = Path(root).resolve()
-    out_root = Path(out).resolve() if out is not None else root
     manifest = load_dataset(root, warn=False)
     manifest = manifest.where(sensor=["livox", "velodyne"])
     if len(manifest) == 0:

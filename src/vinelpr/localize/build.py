@@ -19,6 +19,8 @@ import numpy as np
 
 from vinelpr.errors import BundleError, ConfigError
 from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle, write_bundle
+from vinelpr.locking import held, lock_file, lock_folder
+from vinelpr.utils import check_writable
 
 __all__ = ["DEFAULT_MAP_RUNS", "build_map", "distance_scale", "extend_map", "map_database"]
 
@@ -139,25 +141,56 @@ def build_map(
     out: str | Path | None = None,
     device: str = "cpu",
     echo: Echo | None = None,
+    force: bool = False,
 ) -> MapBundle:
     """Describe the chosen scans with a trained run and make a bundle (written to ``out``).
 
     ``data_root`` defaults to the run's ``data.root``; ``sensor`` to the run's sensor.
     A ``fused`` map records the fusion config and extrinsic so that live Livox +
-    Velodyne pairs are fused as the map scans were.
+    Velodyne pairs are fused as the map scans were. ``out`` is checked to be writable
+    before any scan is described; it and the run folder (its descriptor cache) are
+    locked meanwhile (``force`` breaks stale locks).
     """
-    from vinelpr.experiments.evaluate import describe_cached, load_run, load_scans
+    from vinelpr.experiments.evaluate import load_run
+
+    if out is not None:
+        check_writable(out, "map bundle")
+    loaded = load_run(run_or_checkpoint, device)
+    locks = [lock_folder(loaded.run_dir, "run", force=force)]
+    if out is not None:
+        locks.append(lock_file(out, "map bundle", force=force))
+    with held(*locks):
+        return _build(
+            loaded, data_root, runs, campaigns, stages, sites, sensor, rerank_head, rerank_k,
+            out, device, echo,
+        )  # fmt: skip
+
+
+def _build(
+    loaded: Any,
+    data_root: str | Path | None,
+    runs: Sequence[str] | None,
+    campaigns: Sequence[str] | None,
+    stages: Sequence[str] | None,
+    sites: Sequence[str] | None,
+    sensor: str | None,
+    rerank_head: str | Path | None,
+    rerank_k: int,
+    out: str | Path | None,
+    device: str,
+    echo: Echo | None,
+) -> MapBundle:
+    from vinelpr.experiments.evaluate import describe_cached, load_scans
     from vinelpr.rerank import load_head
 
-    loaded = load_run(run_or_checkpoint, device)
     config = loaded.config
     root = Path(data_root) if data_root is not None else config.data.root  # type: ignore[attr-defined]
     manifest = load_scans(config, Path(root) if root is not None else None, sensor)
     chosen = _select(manifest, runs, campaigns, stages, sites)
     map_sensor = str(chosen.sensor[0])
     root = Path(config.data.root if root is None else root)  # type: ignore[attr-defined]
-    descriptors = describe_cached(loaded, chosen, echo)
     head = load_head(rerank_head, device) if rerank_head is not None else None
+    descriptors = describe_cached(loaded, chosen, echo)
     if head is not None and head.descriptor_dim != descriptors.shape[1]:
         raise ConfigError(
             f"re-ranking head {rerank_head} takes {head.descriptor_dim}-d descriptors; the "
@@ -205,10 +238,29 @@ def extend_map(
     out: str | Path | None = None,
     device: str = "cpu",
     echo: Echo | None = None,
+    force: bool = False,
 ) -> MapBundle:
     """Add the scans of new runs, described by the bundle's own model; old scans are kept
     byte for byte. A run already in the map (same site, campaign and run) is refused.
-    Written to ``out`` (default: the bundle itself, atomically)."""
+    Written to ``out`` (default: the bundle itself, atomically), which is checked to be
+    writable first and locked meanwhile (``force`` breaks a stale lock)."""
+    target = Path(out) if out is not None else Path(bundle_path)
+    check_writable(target, "map bundle")
+    with lock_file(target, "map bundle", force=force):
+        return _extend(bundle_path, data_root, runs, campaigns, stages, sites, target, device, echo)
+
+
+def _extend(
+    bundle_path: str | Path,
+    data_root: str | Path,
+    runs: Sequence[str] | None,
+    campaigns: Sequence[str] | None,
+    stages: Sequence[str] | None,
+    sites: Sequence[str] | None,
+    target: Path,
+    device: str,
+    echo: Echo | None,
+) -> MapBundle:
     from vinelpr.experiments.evaluate import load_scans
     from vinelpr.models import ModelDescriber, describe_manifest
     from vinelpr.preprocess.backbone import ModelInputConfig
@@ -239,7 +291,6 @@ def extend_map(
         echo(f"describing {len(chosen)} new scans ...")
     descriptors = describe_manifest(describer, chosen)
     bundle.database = bundle.database.append(map_database(chosen, descriptors, root))
-    target = Path(out) if out is not None else Path(bundle_path)
     write_bundle(target, bundle)
     if echo is not None:
         echo(f"map now holds {len(bundle.database)} scans: written to {target}")

@@ -29,7 +29,7 @@ from vinelpr.localize.evaluation import (
 from vinelpr.localize.latency import STAGES, StageLatency, latency_table, summarize_latency
 from vinelpr.localize.localizer import DEFAULT_THRESHOLD, Localizer, Match
 from vinelpr.localize.stream import ScanFrame, StreamReport, open_stream
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_text, check_writable
 
 __all__ = ["RESULT_COLUMNS", "LocalizationRun", "localize_frames", "localize_source"]
 
@@ -174,7 +174,9 @@ def localize_source(
     plots: bool = True,
     echo: Echo | None = None,
 ) -> LocalizationRun:
-    """Localise every scan (pair) of ``source`` against ``bundle``; write the results."""
+    """Localise every scan (pair) of ``source`` against ``bundle``; write the results
+    (``out`` is checked to be writable before any scan is read)."""
+    check_writable(out, "results")
     bundle_data = _read(bundle)
     localizer = Localizer.from_bundle(bundle_data, device, threshold=threshold)
     sensors = ("livox", "velodyne") if localizer.needs_pair else (localizer.sensor,)

@@ -10,6 +10,7 @@ The cache is always safe to delete.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -24,6 +25,7 @@ from pydantic import BaseModel
 
 from vinelpr.config import config_hash
 from vinelpr.io.arrays import load_npz
+from vinelpr.locking import LOCK_NAME, FileLock, lock_folder
 from vinelpr.utils import atomic_path
 
 __all__ = ["CacheInfo", "CacheStats", "CloudCache", "default_cache_dir"]
@@ -32,6 +34,7 @@ CACHE_FORMAT_VERSION = 1
 _HEADER_KEY = "__header__"
 _ENTRY_DIR = re.compile(r"^[a-z0-9_]+-[0-9a-f]{16}$")
 _TAG = "CACHEDIR.TAG"
+_STORE_WAIT_S = 60.0
 _TAG_TEXT = "Signature: 8a477f597d28d172789f06886806bc55\n# vinelpr preprocessing cache\n"
 
 
@@ -40,6 +43,12 @@ def _cache_directories(root: Path) -> list[Path]:
     if not root.is_dir():
         return []
     return sorted(p for p in root.iterdir() if p.is_dir() and _ENTRY_DIR.match(p.name))
+
+
+def _writer_lock(directory: Path, force: bool, wait_s: float = _STORE_WAIT_S) -> FileLock:
+    """The lock of one configuration's folder; a store waits for a live writer (stores take
+    milliseconds) while ``clear`` refuses at once."""
+    return lock_folder(directory, "cache folder", force=force, wait_s=wait_s)
 
 
 def default_cache_dir() -> Path:
@@ -97,11 +106,18 @@ class CloudCache:
     stores the result atomically and returns it.
     """
 
-    def __init__(self, root: str | Path, config: BaseModel | dict, namespace: str = "clouds"):
+    def __init__(
+        self,
+        root: str | Path,
+        config: BaseModel | dict,
+        namespace: str = "clouds",
+        force: bool = False,
+    ):
         self.root = Path(root)
         self.config_key = f"{namespace}-{config_hash(config)}"
         self.directory = self.root / self.config_key
         self.stats = CacheStats()
+        self.force = force  # break a stale lock left by a dead writer
 
     @staticmethod
     def _source_identity(source: Path) -> dict[str, object]:
@@ -154,7 +170,7 @@ class CloudCache:
         if not tag.exists():
             self.root.mkdir(parents=True, exist_ok=True)
             tag.write_text(_TAG_TEXT)
-        with atomic_path(entry) as tmp:
+        with _writer_lock(self.directory, self.force), atomic_path(entry) as tmp:
             np.savez(tmp, **payload)
         return entry
 
@@ -182,13 +198,20 @@ class CloudCache:
         return info
 
     @staticmethod
-    def clear(root: str | Path) -> int:
+    def clear(root: str | Path, force: bool = False) -> int:
         """Delete the cache entries under ``root``; return how many were removed.
 
         Only folders named like cache configurations are removed, so pointing this
-        at the wrong folder cannot delete anything else.
+        at the wrong folder cannot delete anything else. A folder another process is
+        writing is not touched (:class:`~vinelpr.errors.LockError`); ``force`` breaks a
+        stale lock.
         """
         removed = CloudCache.info(root).total_entries
         for directory in _cache_directories(Path(root)):
-            shutil.rmtree(directory)
+            with _writer_lock(directory, force, wait_s=0.0):
+                for child in directory.iterdir():
+                    if child.name != LOCK_NAME:
+                        shutil.rmtree(child) if child.is_dir() else child.unlink()
+            with contextlib.suppress(OSError):
+                directory.rmdir()
         return removed

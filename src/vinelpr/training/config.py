@@ -56,7 +56,7 @@ class SelectionConfig(StrictModel):
     split: Literal["tempo_vine", "zones", "all"] = "tempo_vine"
     runs: list[str] = Field(default_factory=lambda: ["run1", "run3"])
     test_zones: int = Field(4, ge=1)
-    test_zone_radius: float = Field(15.0, gt=0.0)
+    test_zone_radius: float = Field(15.0, gt=0.0, le=100_000.0)
     test_zone_centres: list[tuple[float, float]] | None = None
     stages: list[str] | None = None
     campaigns: list[str] | None = None
@@ -78,10 +78,15 @@ class TrainConfig(StrictModel):
     max_batches_per_epoch: int | None = Field(None, ge=1)
     multistage: bool = True
     chunk_size: int = Field(128, ge=1, description="clouds per forward chunk (multistage)")
-    lr: float = Field(1e-3, gt=0.0)
-    weight_decay: float = Field(1e-4, ge=0.0)
+    lr: float = Field(1e-3, gt=0.0, le=1.0)
+    weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
     milestones: list[int] = Field(default_factory=lambda: [75, 150])
-    gamma: float = Field(0.1, gt=0.0)
+    gamma: float = Field(0.1, gt=0.0, le=1.0)
+    on_nonfinite: Literal["error", "skip"] = Field(
+        "error",
+        description="a step whose loss or gradient is NaN/inf: stop with an error, or skip "
+        "it (counted in the metrics as nonfinite_steps)",
+    )
     early_stop_patience: int | None = Field(
         None, ge=1, description="stop after this many validations without improvement"
     )
@@ -222,8 +227,8 @@ class ValidationConfig(StrictModel):
 
     enabled: bool = True
     zones: int = Field(2, ge=1)
-    zone_radius: float = Field(10.0, gt=0.0)
-    radius: float = Field(5.0, gt=0.0)
+    zone_radius: float = Field(10.0, gt=0.0, le=100_000.0)
+    radius: float = Field(5.0, gt=0.0, le=100_000.0)
     every: int = Field(1, ge=1, description="validate every N epochs (and the last)")
     batch_size: int = Field(32, ge=1)
 

@@ -90,16 +90,21 @@ class CloudStore:
         config: ModelInputConfig,
         cache_root: Path | None = None,
         reader: Reader | None = None,
+        force: bool = False,
     ) -> None:
         self.paths = [str(p) for p in paths]
         self.config = config
         self.reader = reader or _default_reader
         settings = config.model_dump(mode="json")
         self._normalized_cache = (
-            CloudCache(cache_root, settings, namespace="train_normalized") if cache_root else None
+            CloudCache(cache_root, settings, namespace="train_normalized", force=force)
+            if cache_root
+            else None
         )
         self._input_cache = (
-            CloudCache(cache_root, settings, namespace="model_input") if cache_root else None
+            CloudCache(cache_root, settings, namespace="model_input", force=force)
+            if cache_root
+            else None
         )
 
     def __len__(self) -> int:

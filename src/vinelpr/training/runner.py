@@ -10,6 +10,7 @@ only rank 0 writes.
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ from torch import nn
 
 from vinelpr.config import PreprocessConfig, config_to_dict, save_config
 from vinelpr.errors import ConfigError
+from vinelpr.locking import lock_folder
 from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.training.augment import Augmenter
 from vinelpr.training.checkpoint import (
@@ -163,17 +165,20 @@ def _prepare_run_dir(run_dir: Path, resume: bool) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
 
 
-def run_training(config: TrainingRunConfig, resume: bool = False, echo: Echo = print) -> Path:
+def run_training(
+    config: TrainingRunConfig, resume: bool = False, echo: Echo = print, force: bool = False
+) -> Path:
     """Train the configured backbone and return the run folder.
 
     With ``resume``, ``<run>/last.pt`` restores the model, optimiser, scheduler,
     sampler and RNG states and training continues with the next epoch (up to
     ``train.epochs``); the configuration must match the saved one except for
-    :data:`RESUMABLE_CHANGES`.
+    :data:`RESUMABLE_CHANGES`. The run folder is locked while training (see
+    :mod:`vinelpr.locking`); ``force`` breaks a stale lock left by a dead process.
     """
     context = init_distributed(config.train.device)
     try:
-        return _run(config, resume, echo if context.is_main else _silent, context)
+        return _run(config, resume, echo if context.is_main else _silent, context, force)
     finally:
         shutdown_distributed(context)
 
@@ -182,13 +187,32 @@ def _silent(_: str) -> None:
     return None
 
 
-def _run(config: TrainingRunConfig, resume: bool, echo: Echo, context: DistContext) -> Path:
+def _run(
+    config: TrainingRunConfig, resume: bool, echo: Echo, context: DistContext, force: bool
+) -> Path:
     set_num_threads(config.run.threads)
     run_dir = config.run.run_dir
     model = build_training_model(config)
     input_config = training_input_config(model, config.preprocess)
     loss_fn = build_training_loss(config.loss, model.descriptor_dim)
     data = prepare_data(config)  # a bad configuration fails before the run folder exists
+    lock = lock_folder(run_dir, "run", force=force) if context.is_main else nullcontext()
+    with lock:
+        return _train(config, resume, echo, context, force, model, input_config, loss_fn, data)
+
+
+def _train(
+    config: TrainingRunConfig,
+    resume: bool,
+    echo: Echo,
+    context: DistContext,
+    force: bool,
+    model: nn.Module,
+    input_config: ModelInputConfig,
+    loss_fn: nn.Module,
+    data: TrainingData,
+) -> Path:
+    run_dir = config.run.run_dir
     if context.is_main:
         _prepare_run_dir(run_dir, resume)
     context.barrier()
@@ -217,7 +241,7 @@ def _run(config: TrainingRunConfig, resume: bool, echo: Echo, context: DistConte
         loss_fn,
         sampler,
         PairMasks(data.pairs),
-        CloudStore(data.train.path.tolist(), input_config, cache_root(config)),
+        CloudStore(data.train.path.tolist(), input_config, cache_root(config), force=force),
         Augmenter(config.augment, seed=config.run.seed),
         input_config,
         train,

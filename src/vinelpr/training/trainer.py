@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from vinelpr.errors import NonFiniteError
 from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.training.augment import Augmenter
 from vinelpr.training.checkpoint import (
@@ -123,8 +124,24 @@ class Trainer:
         ]
         return chunks, sizes
 
+    def _nonfinite(self, loss: float) -> str | None:
+        """What is not finite after a backward pass (the loss, or a parameter's gradient)."""
+        if not math.isfinite(loss):
+            return f"the loss is {loss}"
+        named = [(n, p.grad) for n, p in self.model.named_parameters() if p.grad is not None]
+        if named:
+            finite = torch.stack([torch.isfinite(g).all() for _, g in named])
+            if not bool(finite.all()):
+                first = int(torch.nonzero(~finite)[0, 0])
+                return f"the gradient of {named[first][0]} holds NaN or infinity"
+        return None
+
     def train_step(self, batch: np.ndarray, epoch: int, number: int) -> dict[str, float] | None:
-        """One optimisation step on global batch ``number``; its loss statistics."""
+        """One optimisation step on global batch ``number``; its loss statistics.
+
+        A non-finite loss or gradient raises :class:`NonFiniteError` naming the step, or
+        with ``on_nonfinite="skip"`` skips the update (``{"nonfinite": 1.0}`` is returned).
+        """
         world = self.context.world_size
         if len(batch) < 2 * world:
             return None
@@ -142,6 +159,16 @@ class Trainer:
             context=self.context,
             share_sizes=sizes,
         )
+        problem = self._nonfinite(out.loss)
+        if problem is not None:
+            self.optimizer.zero_grad(set_to_none=True)
+            if self.config.on_nonfinite == "skip":
+                return {"nonfinite": 1.0}
+            lr = self.optimizer.param_groups[0]["lr"]
+            raise NonFiniteError(
+                f"training stopped at epoch {epoch + 1}, step {number + 1}: {problem} "
+                f"(lr {lr:g}); lower train.lr, or set train.on_nonfinite=skip to skip such steps"
+            )
         self.optimizer.step()
         return {**out.stats, "loss": out.loss}
 
@@ -156,11 +183,15 @@ class Trainer:
         sums: dict[str, float] = {}
         counts: dict[str, int] = {}
         clouds = 0
+        skipped = 0
         start = time.perf_counter()
         bar = _progress(len(plan.batches), epoch + 1, self.config.progress and self.context.is_main)
         for number, batch in enumerate(plan.batches):
             stats = self.train_step(batch, epoch, number)
             if stats is None:
+                continue
+            if "nonfinite" in stats:
+                skipped += 1
                 continue
             clouds += len(batch)
             for key, value in stats.items():
@@ -173,6 +204,11 @@ class Trainer:
                 bar.update(1)
         if bar is not None:
             bar.close()
+        if skipped and not clouds:
+            raise NonFiniteError(
+                f"epoch {epoch + 1}: all {skipped} steps had a non-finite loss or gradient "
+                "and were skipped; lower train.lr"
+            )
         elapsed = time.perf_counter() - start
         self.scheduler.step()
         means = {key: sums[key] / counts[key] for key in sums}
@@ -193,12 +229,16 @@ class Trainer:
         for key in ("ap", "recall_at_1", "positives_per_query", "embedding_norm"):
             if key in means:
                 row[f"train_{key}"] = means[key]
+        if self.config.on_nonfinite == "skip":
+            row["nonfinite_steps"] = skipped
         row["next_batch_size"] = self.sampler.batch_size
         if means.get("negatives_per_query", 1.0) == 0.0 and echo is not None:
             echo(
                 "warning: no batch held a negative (every scan pair was closer than the "
                 "negative radius): the loss had nothing to learn from"
             )
+        if skipped and echo is not None:
+            echo(f"warning: epoch {self.epoch}: skipped {skipped} steps with a non-finite loss")
         if expanded and echo is not None:
             echo(f"batch expanded to {self.sampler.batch_size} (active fraction {active:.3f})")
         return row

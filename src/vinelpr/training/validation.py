@@ -17,6 +17,7 @@ from torch import nn
 
 from vinelpr.datasets import Manifest
 from vinelpr.datasets.manifest import SEQUENCE_COLUMNS
+from vinelpr.finite import require_finite_rows
 from vinelpr.preprocess.backbone import ModelInput
 
 __all__ = ["ValidationResult", "describe_inputs", "validation_recall"]
@@ -59,7 +60,9 @@ def describe_inputs(
                 out.append(model(batch)["global"].float().cpu().numpy())
     finally:
         model.train(was_training)
-    return np.concatenate(out) if out else np.zeros((0, 0), dtype=np.float32)
+    descriptors = np.concatenate(out) if out else np.zeros((0, 0), dtype=np.float32)
+    require_finite_rows(descriptors, "validation descriptors")
+    return descriptors
 
 
 def validation_recall(

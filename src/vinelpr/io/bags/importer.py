@@ -11,18 +11,23 @@ from __future__ import annotations
 
 import datetime
 import os
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from vinelpr.errors import BagImportError, CloudFormatError, DatasetError
+from vinelpr.locking import lock_folder
 
 from .livox import LIVOX_MSGTYPES, decode_livox_raw
 from .navsat import GpsTrack
 from .pointcloud2 import pointcloud2_points
-from .reader import BagPaths, is_ros2, open_bags, resolve_bag_paths
+from .reader import STORAGE_ERRORS, BagPaths, is_ros2, open_bags, resolve_bag_paths
 from .topics import GPS_MSGTYPES, LIDAR_MSGTYPES, resolve_topic
 
 StampSource = Literal["header", "bag"]
@@ -122,8 +127,17 @@ def import_bag(
     max_scans: int | None = None,
     stamp_source: StampSource = "header",
     progress: bool = True,
+    append: bool = False,
+    force: bool = False,
 ) -> ImportReport:
     """Import LiDAR and GPS topics of ROS bags into ``<out_root>/vmd/<site>/<run_name>/``.
+
+    The bags are first imported into a hidden folder of ``out_root``; the run folder
+    only changes once every message was read, so a bag that fails half way (truncated,
+    corrupt) leaves nothing behind. A run folder that already holds scans or a
+    ``gps.csv`` is refused unless ``append`` (add this bag's scans and fixes; their
+    time ranges must not overlap the run's) or ``force`` (replace the run, and break a
+    stale lock) is given.
 
     Args:
         bag_paths: ROS 1 ``.bag`` file(s) or one or more ROS 2 bag folders.
@@ -140,11 +154,14 @@ def import_bag(
         max_scans: stop each LiDAR topic after this many scans (GPS is read in full).
         stamp_source: ``"header"`` (acquisition time) or ``"bag"`` (receive time).
         progress: show a progress bar over the messages.
+        append: add to a run that already holds an import.
+        force: replace a run that already holds an import.
 
     Raises:
         BagImportError: missing or unreadable bag, unknown topic (the message
             lists the bag's topics), topic of an unsupported type, topic
-            without messages, or a message that cannot be decoded.
+            without messages, a message that cannot be decoded, or a run folder
+            that is not empty (without ``append``/``force``) or overlaps in time.
         DatasetError: invalid site, run name, sensor name or campaign.
     """
     from vinelpr.datasets.tempo_vine import gps_path, scan_path
@@ -156,11 +173,15 @@ def import_bag(
         raise BagImportError(f"max_scans must be at least 1, got {max_scans}")
     if stamp_source not in ("header", "bag"):
         raise BagImportError(f"stamp_source must be 'header' or 'bag', got {stamp_source!r}")
+    if append and force:
+        raise BagImportError("append and force exclude each other: add to the run, or replace it")
     if campaign is not None:
         _check_campaign(campaign)
     gps_file = gps_path(out_root, site, run_name)  # validates site and run name
+    run_dir = gps_file.parent
     folders = {sensor: scan_path(out_root, site, run_name, sensor) for sensor in lidar_topics}
     paths = resolve_bag_paths(bag_paths)
+    _refuse_existing(run_dir, append, force)
 
     with open_bags(paths) as reader:
         topics = reader.topics
@@ -178,45 +199,212 @@ def import_bag(
         }
         report = ImportReport(
             bags=paths,
-            run_dir=gps_file.parent,
+            run_dir=run_dir,
             sensors=sensor_reports,
             gps_topic=gps_resolved,
             gps_path=gps_file if gps_resolved else None,
         )
-        importer = _Importer(
-            reader, out_root, site, run_name, topic_sensor, report, stamp_source, is_ros2(paths)
-        )
-        lidar_conns = [c for c in reader.connections if c.topic in topic_sensor]
-        gps_conns = [c for c in reader.connections if c.topic == gps_resolved]
-        total = sum(
-            topics[topic].msgcount if max_scans is None else min(topics[topic].msgcount, max_scans)
-            for topic in topic_sensor
-        ) + (topics[gps_resolved].msgcount if gps_resolved else 0)
+        created = not run_dir.exists()
+        try:
+            _stage_and_commit(
+                reader, report, topics, topic_sensor, gps_resolved, out_root, site, run_name,
+                stamp_source, is_ros2(paths), progress, max_scans, append, force,
+            )  # fmt: skip
+        except BaseException:
+            if created:  # leave no empty run folder behind
+                _remove_empty(run_dir, Path(out_root))
+            raise
 
-        def lidar_done() -> bool:
-            return max_scans is not None and all(
-                sensor.scans >= max_scans for sensor in sensor_reports.values()
-            )
-
-        stream = _message_stream(reader, lidar_conns, gps_conns, lidar_done)
-        with _progress_bar(total, progress) as bar:
-            for connection, bag_time, rawdata in stream:
-                report.messages += 1
-                bar.update(1)
-                if connection.topic == gps_resolved:
-                    importer.add_gps(connection, bag_time, rawdata)
-                else:
-                    sensor = sensor_reports[topic_sensor[connection.topic]]
-                    if max_scans is None or sensor.scans < max_scans:
-                        importer.add_scan(sensor, connection, bag_time, rawdata)
-
-    if gps_resolved is not None:
-        importer.write_gps(gps_file)
     if campaign is not None:
         report.campaigns_path = _merge_campaign(out_root, run_name, campaign)
     report.warnings += _stamp_warnings(report)
     report.elapsed_s = time.perf_counter() - started
     return report
+
+
+def _stage_and_commit(
+    reader: Any,
+    report: ImportReport,
+    topics: Mapping[str, Any],
+    topic_sensor: Mapping[str, str],
+    gps_resolved: str | None,
+    out_root: str | os.PathLike[str],
+    site: str,
+    run_name: str,
+    stamp_source: StampSource,
+    cdr: bool,
+    progress: bool,
+    max_scans: int | None,
+    append: bool,
+    force: bool,
+) -> None:
+    """Import into a hidden staging folder of ``out_root``, then commit it to the run folder
+    (locked meanwhile); a failure discards the staging folder and names what was lost."""
+    from vinelpr.datasets.tempo_vine import gps_path
+
+    run_dir = report.run_dir
+    with lock_folder(run_dir, "run", force=force):
+        _refuse_existing(run_dir, append, force)
+        staging = Path(tempfile.mkdtemp(prefix=".vinelpr-import-", dir=_mkdirs(out_root)))
+        try:
+            importer = _Importer(
+                reader, staging, site, run_name, topic_sensor, report, stamp_source, cdr, progress
+            )
+            _read_messages(reader, importer, topics, topic_sensor, gps_resolved, max_scans)
+            staged_run = gps_path(staging, site, run_name).parent
+            if gps_resolved is not None:
+                importer.write_gps(staged_run / "gps.csv")
+            _commit(staged_run, run_dir, staging, append)
+        except BagImportError as err:
+            partial = sum(1 for _ in staging.rglob("*.csv"))
+            lost = f" (the {partial} scans read before the error were discarded)" if partial else ""
+            raise BagImportError(f"{err}; nothing was written to {run_dir}{lost}") from err
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def _remove_empty(folder: Path, stop: Path) -> None:
+    """Remove ``folder`` and its parents up to (not including) ``stop`` while empty."""
+    stop = stop.absolute()
+    current = folder.absolute()
+    while current != stop and stop in current.parents:
+        try:
+            current.rmdir()
+        except OSError:
+            return
+        current = current.parent
+
+
+def _mkdirs(folder: str | os.PathLike[str]) -> Path:
+    path = Path(folder)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _visible(folder: Path) -> list[Path]:
+    """Entries of ``folder`` that are not hidden (locks, partial writes)."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if not p.name.startswith("."))
+
+
+def _refuse_existing(run_dir: Path, append: bool, force: bool) -> None:
+    """A run folder that already holds data is only written with ``append`` or ``force``."""
+    content = _visible(run_dir)
+    if not content or append or force:
+        return
+    scans = sum(1 for _ in run_dir.glob("pointcloud/*/*.*"))
+    gps = " and a gps.csv" if (run_dir / "gps.csv").is_file() else ""
+    raise BagImportError(
+        f"{run_dir} already holds an import ({scans} scans{gps}); pass --append to add this "
+        "bag's scans and GPS fixes to it, --force to replace it, or choose another --run"
+    )
+
+
+def _read_messages(
+    reader: Any,
+    importer: _Importer,
+    topics: Mapping[str, Any],
+    topic_sensor: Mapping[str, str],
+    gps_resolved: str | None,
+    max_scans: int | None,
+) -> None:
+    """Stream the selected topics through ``importer`` (scans written, fixes gathered)."""
+    report = importer.report
+    sensor_reports = report.sensors
+    lidar_conns = [c for c in reader.connections if c.topic in topic_sensor]
+    gps_conns = [c for c in reader.connections if c.topic == gps_resolved]
+    total = sum(
+        topics[topic].msgcount if max_scans is None else min(topics[topic].msgcount, max_scans)
+        for topic in topic_sensor
+    ) + (topics[gps_resolved].msgcount if gps_resolved else 0)
+
+    def lidar_done() -> bool:
+        return max_scans is not None and all(
+            sensor.scans >= max_scans for sensor in sensor_reports.values()
+        )
+
+    stream = _message_stream(reader, lidar_conns, gps_conns, lidar_done)
+    with _progress_bar(total, importer.progress) as bar:
+        for connection, bag_time, rawdata in stream:
+            report.messages += 1
+            bar.update(1)
+            if connection.topic == gps_resolved:
+                importer.add_gps(connection, bag_time, rawdata)
+            else:
+                sensor = sensor_reports[topic_sensor[connection.topic]]
+                if max_scans is None or sensor.scans < max_scans:
+                    importer.add_scan(sensor, connection, bag_time, rawdata)
+
+
+def _time_range(stamps: Sequence[int]) -> tuple[int, int] | None:
+    return (min(stamps), max(stamps)) if len(stamps) else None
+
+
+def _overlap(a: tuple[int, int] | None, b: tuple[int, int] | None) -> bool:
+    return a is not None and b is not None and a[0] <= b[1] and b[0] <= a[1]
+
+
+def _scan_stamps(folder: Path) -> list[int]:
+    return [int(p.stem) for p in folder.glob("*.*") if p.stem.isdigit()] if folder.is_dir() else []
+
+
+def _commit(staged: Path, run_dir: Path, staging: Path, append: bool) -> None:
+    """Move the staged import into ``run_dir``: added to it (``append``, after checking
+    that no time range overlaps), or replacing whatever it held."""
+    if not staged.is_dir():
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if append and _visible(run_dir):
+        _append(staged, run_dir)
+        return
+    trash = staging / ".replaced"
+    trash.mkdir()
+    for entry in _visible(run_dir):  # only with force: the old import goes
+        shutil.move(str(entry), str(trash / entry.name))
+    for entry in _visible(staged):
+        shutil.move(str(entry), str(run_dir / entry.name))
+
+
+def _append(staged: Path, run_dir: Path) -> None:
+    from vinelpr.datasets.gps import read_gps_csv
+    from vinelpr.datasets.tempo_vine import write_gps_csv
+
+    sensor_dirs = _visible(staged / "pointcloud") if (staged / "pointcloud").is_dir() else []
+    for folder in sensor_dirs:
+        old = _time_range(_scan_stamps(run_dir / "pointcloud" / folder.name))
+        new = _time_range(_scan_stamps(folder))
+        if _overlap(old, new):
+            raise BagImportError(
+                f"the bag's {folder.name} scans ({new[0]}..{new[1]} ns) overlap the scans "
+                f"already in {run_dir} ({old[0]}..{old[1]} ns); import it into another run"
+            )
+    new_gps, old_gps = staged / "gps.csv", run_dir / "gps.csv"
+    merged = None
+    if new_gps.is_file() and old_gps.is_file():
+        old_track, new_track = read_gps_csv(old_gps), read_gps_csv(new_gps)
+        old = _time_range(old_track.timestamps.tolist())
+        new = _time_range(new_track.timestamps.tolist())
+        if _overlap(old, new):
+            raise BagImportError(
+                f"the bag's GPS fixes ({new[0]}..{new[1]} ns) overlap the fixes already in "
+                f"{old_gps} ({old[0]}..{old[1]} ns); import it into another run"
+            )
+        merged = [
+            np.concatenate([getattr(old_track, name), getattr(new_track, name)])
+            for name in ("timestamps", "latitude", "longitude", "altitude", "status")
+        ]
+        order = np.argsort(merged[0], kind="stable")
+        merged = [column[order] for column in merged]
+    for folder in sensor_dirs:
+        target = run_dir / "pointcloud" / folder.name
+        target.mkdir(parents=True, exist_ok=True)
+        for scan in _visible(folder):
+            shutil.move(str(scan), str(target / scan.name))
+    if merged is not None:
+        write_gps_csv(old_gps, *merged[:4], status=merged[4])
+    elif new_gps.is_file():
+        shutil.move(str(new_gps), str(old_gps))
 
 
 def _select_lidar_topics(
@@ -262,6 +450,7 @@ class _Importer:
         report: ImportReport,
         stamp_source: StampSource,
         cdr: bool,
+        progress: bool = True,
     ) -> None:
         self.reader = reader
         self.out_root = out_root
@@ -270,6 +459,7 @@ class _Importer:
         self.report = report
         self.stamp_source = stamp_source
         self.cdr = cdr
+        self.progress = progress
         self.gps = GpsTrack()
         self.written: dict[str, set[int]] = {sensor: set() for sensor in topic_sensor.values()}
 
@@ -401,8 +591,8 @@ def _message_stream(
                 skip -= 1
                 continue
             yield connection, bag_time, rawdata
-    except (Reader1Error, Reader2Error) as err:
-        raise BagImportError(f"cannot read bag: {err}") from err
+    except (Reader1Error, Reader2Error, *STORAGE_ERRORS) as err:
+        raise BagImportError(f"cannot read bag: {err} (truncated or corrupt?)") from err
 
 
 class _NoBar:

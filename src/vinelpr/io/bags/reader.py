@@ -23,6 +23,24 @@ BagPaths = str | os.PathLike[str] | Sequence[str | os.PathLike[str]]
 _ROS2_STORAGE_SUFFIXES = (".db3", ".mcap")
 
 
+def _storage_errors() -> tuple[type[BaseException], ...]:
+    """Errors of the storage libraries under rosbags (sqlite3 / apsw) for a damaged file."""
+    import sqlite3
+
+    errors: list[type[BaseException]] = [sqlite3.DatabaseError]
+    try:
+        import apsw
+    except ImportError:  # rosbags falls back to the standard library
+        pass
+    else:
+        errors.append(apsw.Error)
+    return tuple(errors)
+
+
+#: Exceptions that mean "the bag file is damaged" rather than a bug.
+STORAGE_ERRORS = _storage_errors()
+
+
 def resolve_bag_paths(bag_paths: BagPaths) -> list[Path]:
     """Check the inputs and return the bag paths to hand to AnyReader.
 
@@ -90,8 +108,8 @@ def open_bags(bag_paths: BagPaths) -> Iterator[Any]:
             f"cannot read bag {names}: it stores a message definition with encoding {err} "
             "that rosbags cannot parse (recorded without the message package sourced?)"
         ) from err
-    except (AnyReaderError, TypesysError, OSError, ValueError) as err:
-        raise BagImportError(f"cannot read bag {names}: {err}") from err
+    except (AnyReaderError, TypesysError, OSError, ValueError, *STORAGE_ERRORS) as err:
+        raise BagImportError(f"cannot read bag {names}: {err} (truncated or corrupt?)") from err
     try:
         _add_missing_types(reader, default)
         yield reader
