@@ -53,8 +53,8 @@ def layout(tmp_path: Path) -> Path:
         [
             (0.8, 40.5600, 22.9800, 2),
             (1.0, 41.0, 23.0, -1),
-            (1.2, 40.5602, 22.9802, 0),
-            (2.0, 40.5610, 22.9810, 0),
+            (1.2, 40.56002, 22.98002, 0),
+            (2.0, 40.56010, 22.98010, 0),
         ],
     )
     _session(site, "2022-05-10-09-30-00", [T0 + S], [(1.0, 40.5620, 22.9820, 1)])
@@ -80,8 +80,8 @@ def test_blt_rows(layout: Path) -> None:
     assert manifest.timestamp.tolist() == [T0 + S, T0 + 2 * S, T0 + S]
     assert manifest.zone.tolist() == ["34N"] * 3
     expected = [
-        (_utm(40.5600, 22.9800) + _utm(40.5602, 22.9802)) / 2,  # midway between 0.8 s and 1.2 s
-        _utm(40.5610, 22.9810),
+        (_utm(40.5600, 22.9800) + _utm(40.56002, 22.98002)) / 2,  # midway between 0.8 s and 1.2 s
+        _utm(40.56010, 22.98010),
         _utm(40.5620, 22.9820),
     ]
     np.testing.assert_allclose(manifest.positions(), expected, rtol=0, atol=1e-6)

@@ -16,13 +16,13 @@ from vinelpr.io import latlon_to_utm, write_cloud
 S = 1_000_000_000  # one second in ns
 T0 = 1_739_613_600 * S  # 2025-02-15 10:00:00 UTC
 
-# GPS fixes of run1_01_v: (time offset s, lat, lon, status)
+# GPS fixes of run1_01_v: (time offset s, lat, lon, status); about 7 m/s
 FIXES = [
-    (0.9, 45.37200, 7.78900, 4),
-    (1.0, 45.40000, 7.80000, 0),  # invalid: must be ignored
-    (1.1, 45.37210, 7.78910, 4),
-    (1.4, 45.37240, 7.78940, 5),
-    (1.6, 45.37260, 7.78960, 4),
+    (0.9, 45.372000, 7.789000, 4),
+    (1.0, 45.400000, 7.800000, 0),  # invalid: must be ignored
+    (1.1, 45.372010, 7.789010, 4),
+    (1.4, 45.372025, 7.789025, 5),
+    (1.6, 45.372035, 7.789035, 4),
 ]
 
 
@@ -147,7 +147,7 @@ def test_max_gap_controls_association(layout: Path) -> None:
 def test_nearest_fix_when_only_one_side_is_within_gap(tmp_path: Path) -> None:
     run = tmp_path / "vmd" / "vineyard" / "run1_03_v"
     _scan(run / "pointcloud" / "lidar3d_1", f"{T0 + S}.csv")
-    _gps(run / "gps.csv", [(0.8, 45.372, 7.789, 4), (2.0, 45.373, 7.790, 4)])
+    _gps(run / "gps.csv", [(0.8, 45.372, 7.789, 4), (2.0, 45.3721, 7.7891, 4)])
     manifest, _ = read_tempo_vine(tmp_path, max_gap=0.5)
     np.testing.assert_allclose(manifest.positions()[0], _utm(45.372, 7.789), atol=1e-6)
 

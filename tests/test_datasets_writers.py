@@ -85,10 +85,10 @@ def test_gps_csv_round_trip(tmp_path: Path) -> None:
 
 def test_gps_header_normalisation_and_errors(tmp_path: Path) -> None:
     path = tmp_path / "gps.csv"
-    path.write_text(" #Time [s] ,Lat , LON,Fix Quality\n1.5, 45.1, 7.2, 4\n1.25,45.0,7.1,2\n")
+    path.write_text(" #Time [s] ,Lat , LON,Fix Quality\n1.5, 45.00001, 7.1, 4\n1.25,45.0,7.1,2\n")
     track = read_gps_csv(path)
     assert track.timestamps.tolist() == [1_250_000_000, 1_500_000_000]
-    assert track.latitude.tolist() == [45.0, 45.1] and track.status.tolist() == [2, 4]
+    assert track.latitude.tolist() == [45.0, 45.00001] and track.status.tolist() == [2, 4]
     path.write_text("timestamp,latitude\n1,45\n")
     with pytest.raises(GpsError, match="longitude"):
         read_gps_csv(path)

@@ -59,12 +59,13 @@ def test_southern_hemisphere_point() -> None:
 
 
 def test_swapped_latitude_and_longitude_give_a_far_point() -> None:
-    good_e, good_n, good_zone = latlon_to_utm(SITE_LAT, SITE_LON)
+    _, good_n, good_zone = latlon_to_utm(SITE_LAT, SITE_LON)
     _, bad_n, bad_zone = latlon_to_utm(SITE_LON, SITE_LAT)
     assert (good_zone, bad_zone) == ("32N", "38N")  # 45.372 E lies in zone 38
     assert abs(bad_n - good_n) > 4_000_000  # 7.8 deg instead of 45.4 deg north
-    forced_e, forced_n, _ = latlon_to_utm(SITE_LON, SITE_LAT, zone="32N")
-    assert np.hypot(forced_e - good_e, forced_n - good_n) > 1_000_000
+    # forced into the site's zone, the swapped point falls off the UTM grid: refused
+    with pytest.raises(GpsError, match="outside the UTM range of zone 32N"):
+        latlon_to_utm(SITE_LON, SITE_LAT, zone="32N")
 
 
 def test_round_trip_everywhere_within_1e9_degrees() -> None:

@@ -32,6 +32,7 @@ from vinelpr.datasets.campaigns import (
 )
 from vinelpr.datasets.gps import (
     DEFAULT_MAX_GAP_S,
+    DEFAULT_MAX_SPEED,
     GpsTrack,
     associate,
     read_gps_csv,
@@ -76,11 +77,14 @@ def read_blt(
     max_gap: float = DEFAULT_MAX_GAP_S,
     zone: str | None = None,
     status_convention: str = "navsat",
+    allow_mixed_zones: bool = False,
+    max_speed: float | None = DEFAULT_MAX_SPEED,
 ) -> tuple[Manifest, LoadReport]:
     """Read a BLT export into a Manifest; see the module docstring for the mapping.
 
     Sessions with unparsable names or without GPS and scans without a fix within
-    ``max_gap`` seconds are skipped and counted in the LoadReport. Raises
+    ``max_gap`` seconds are skipped and counted in the LoadReport. Zones are chosen
+    per session, as in :func:`~vinelpr.datasets.tempo_vine.read_tempo_vine`. Raises
     DatasetError when no scan is left.
     """
     root = Path(root).absolute()
@@ -109,7 +113,7 @@ def read_blt(
             if not gps_file.is_file():
                 report.skip(RUN_WITHOUT_GPS, f"{shown} (no {_GPS.as_posix()}; {len(stamps)} scans)")
                 continue
-            track = read_gps_csv(gps_file, status_convention=status_convention)
+            track = read_gps_csv(gps_file, status_convention=status_convention, max_speed=max_speed)
             report.skip(INVALID_GPS_FIX, str(gps_file.relative_to(root)), track.num_invalid)
             if len(track) == 0:
                 report.skip(RUN_WITHOUT_GPS, f"{shown} (no valid fix; {len(stamps)} scans)")
@@ -118,7 +122,13 @@ def read_blt(
 
     if not sessions:
         raise DatasetError(f"no usable scans in BLT export {root}:\n{report}")
-    positions, zone_out = tracks_to_utm([s[5] for s in sessions], zone=zone)
+    positions, zones = tracks_to_utm(
+        [s[5] for s in sessions],
+        zone=zone,
+        labels=[f"session {s[0]}/{s[1]}" for s in sessions],
+        sites=[s[0] for s in sessions],
+        allow_mixed_zones=allow_mixed_zones,
+    )
 
     stage_tables: dict[str, dict[str, str]] = {}
     for site in sorted({s[0] for s in sessions}):
@@ -134,8 +144,8 @@ def read_blt(
         report.note(f"no {CAMPAIGNS_FILE} with stages: BLT stages are empty")
 
     parts = []
-    for (site, session, date, stamps, paths, track), fix_xy in zip(
-        sessions, positions, strict=True
+    for (site, session, date, stamps, paths, track), fix_xy, zone_out in zip(
+        sessions, positions, zones, strict=True
     ):
         table = stage_tables[site]
         stage = table.get(session, table.get(date, ""))

@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from vinelpr.config import DEFAULT_GPS_MAX_SPEED
 from vinelpr.errors import GpsError
-from vinelpr.io import latlon_to_utm
+from vinelpr.io import latlon_to_utm, utm_zones
 from vinelpr.utils import read_text_file
 
 #: Default maximum time between a scan and the GPS fix(es) used for its position.
@@ -33,6 +34,12 @@ DEFAULT_MAX_GAP_S = 0.5
 
 #: Status value recorded when a GPS file has no status column (every fix counts as valid).
 STATUS_UNKNOWN_VALID = 1
+
+#: Default fastest plausible motion between two fixes (m/s; ``data.gps_max_speed``).
+DEFAULT_MAX_SPEED = DEFAULT_GPS_MAX_SPEED
+#: Jumps up to this many metres beyond ``max_speed * dt`` are GPS noise, not errors.
+JUMP_SLACK_M = 1.0
+EARTH_RADIUS_M = 6_371_008.8
 
 _ALIASES = {
     "timestamp": ("timestamp", "time", "stamp", "t", "timestamp_ns", "time_ns", "stamp_ns"),
@@ -96,15 +103,57 @@ def _parse_timestamps(values: Sequence[str], path: Path) -> np.ndarray:
     return np.round(seconds_or_ns * scale).astype(np.int64)
 
 
-def read_gps_csv(path: str | os.PathLike[str], status_convention: str = "nmea") -> GpsTrack:
+def _distances_m(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+    """Great-circle distance (haversine, metres) between consecutive positions."""
+    phi, lam = np.radians(lat), np.radians(lon)
+    dphi, dlam = np.diff(phi), np.diff(lam)
+    h = np.sin(dphi / 2) ** 2 + np.cos(phi[:-1]) * np.cos(phi[1:]) * np.sin(dlam / 2) ** 2
+    return 2.0 * EARTH_RADIUS_M * np.arcsin(np.sqrt(np.clip(h, 0.0, 1.0)))
+
+
+def _check_jumps(
+    path: Path,
+    stamps: np.ndarray,
+    lat: np.ndarray,
+    lon: np.ndarray,
+    lines: np.ndarray,
+    speed: float,
+) -> None:
+    """Refuse consecutive fixes further apart than ``speed`` allows (plus GPS noise);
+    a repeated timestamp with another position is such a jump."""
+    if len(stamps) < 2:
+        return
+    dt = np.diff(stamps).astype(np.float64) / 1e9
+    dist = _distances_m(lat, lon)
+    bad = dist > speed * dt + JUMP_SLACK_M
+    if not bad.any():
+        return
+    k = int(np.flatnonzero(bad)[0])
+    what = "at the same timestamp" if dt[k] == 0 else f"in {dt[k]:.3f} s"
+    more = f" ({int(bad.sum())} such jumps)" if bad.sum() > 1 else ""
+    raise GpsError(
+        f"GPS file {path}, lines {lines[k]} and {lines[k + 1]}: the position jumps "
+        f"{dist[k]:.1f} m {what}, faster than {speed:g} m/s{more}; remove the wrong fix(es) "
+        "or raise data.gps_max_speed"
+    )
+
+
+def read_gps_csv(
+    path: str | os.PathLike[str],
+    status_convention: str = "nmea",
+    max_speed: float | None = DEFAULT_MAX_SPEED,
+) -> GpsTrack:
     """Read a GPS CSV (timestamp, latitude, longitude[, altitude][, status][, ...]).
 
     ``status_convention``: ``"nmea"`` (GGA fix quality; 0 is invalid) or ``"navsat"``
     (ROS ``NavSatStatus``: -1 no fix, 0 fix, 1 SBAS, 2 GBAS), which is mapped to NMEA
     codes (-1 -> 0, 0 -> 1, 1 and 2 -> 2). Rows with an invalid status or non-finite
     latitude/longitude are dropped and counted. A missing status column makes every
-    fix valid (status :data:`STATUS_UNKNOWN_VALID`). Raises GpsError for a missing or
-    malformed file; an empty file (or a header only) gives an empty track.
+    fix valid (status :data:`STATUS_UNKNOWN_VALID`). Valid fixes further apart than
+    ``max_speed`` (m/s, plus :data:`JUMP_SLACK_M` of noise) allows, including a repeated
+    timestamp with another position, are refused naming their lines (``None``: no
+    check); repeated timestamps at the same position are kept once. Raises GpsError for
+    a missing or malformed file; an empty file (or a header only) gives an empty track.
     """
     if status_convention not in ("nmea", "navsat"):
         raise GpsError(f"unknown GPS status convention {status_convention!r}")
@@ -164,10 +213,16 @@ def read_gps_csv(path: str | os.PathLike[str], status_convention: str = "nmea") 
         )
     valid = finite & (status > 0)
     order = np.argsort(stamps[valid], kind="stable")
-    kept_stamps = stamps[valid][order]
+    sorted_rows = np.flatnonzero(valid)[order]
+    if max_speed is not None:
+        _check_jumps(
+            path, stamps[sorted_rows], lat[sorted_rows], lon[sorted_rows], sorted_rows + 2,
+            max_speed,
+        )  # fmt: skip
+    kept_stamps = stamps[sorted_rows]
     unique = np.ones(len(kept_stamps), dtype=bool)
     unique[1:] = kept_stamps[1:] != kept_stamps[:-1]
-    take = np.flatnonzero(valid)[order][unique]
+    take = sorted_rows[unique]
     return GpsTrack(
         path=str(path),
         timestamps=stamps[take],
@@ -179,24 +234,75 @@ def read_gps_csv(path: str | os.PathLike[str], status_convention: str = "nmea") 
     )
 
 
-def tracks_to_utm(
-    tracks: Sequence[GpsTrack], zone: str | None = None
-) -> tuple[list[np.ndarray], str]:
-    """Convert every track to UTM with one zone (inferred from all fixes when None).
+def run_zone(track: GpsTrack) -> str:
+    """The UTM zone most of a run's own fixes lie in (``""`` without fixes)."""
+    if len(track) == 0:
+        return ""
+    zones, counts = np.unique(utm_zones(track.latitude, track.longitude), return_counts=True)
+    return str(zones[int(np.argmax(counts))])
 
-    Returns one (M_i, 2) easting/northing array per track and the zone string.
+
+def tracks_to_utm(
+    tracks: Sequence[GpsTrack],
+    zone: str | None = None,
+    *,
+    labels: Sequence[str] | None = None,
+    sites: Sequence[str] | None = None,
+    allow_mixed_zones: bool = False,
+) -> tuple[list[np.ndarray], list[str]]:
+    """Convert every track (one run each) to UTM; returns (M_i, 2) easting/northing arrays
+    and the zone of each track.
+
+    With ``zone=None`` each run's zone is the one most of its own fixes lie in, so one bad
+    run cannot move the others. The runs of one site (``sites``, else all) must share a
+    zone: a run in another zone is refused by name (``labels``) unless
+    ``allow_mixed_zones``. An explicit ``zone`` puts every run in it. Eastings and
+    northings outside the UTM grid are refused.
     """
-    sizes = [len(track) for track in tracks]
-    if sum(sizes) == 0:
-        return [np.zeros((0, 2)) for _ in tracks], zone or ""
-    lat = np.concatenate([track.latitude for track in tracks])
-    lon = np.concatenate([track.longitude for track in tracks])
-    easting, northing, zone_out = latlon_to_utm(lat, lon, zone=zone)
-    xy = np.column_stack(
-        (np.asarray(easting, dtype=np.float64), np.asarray(northing, dtype=np.float64))
-    )
-    splits = np.cumsum(sizes)[:-1]
-    return list(np.split(xy, splits)), str(zone_out)
+    names = list(labels) if labels is not None else [f"track {i}" for i in range(len(tracks))]
+    groups = list(sites) if sites is not None else [""] * len(tracks)
+    zones = [zone or run_zone(track) for track in tracks]
+    if zone is None and not allow_mixed_zones:
+        _refuse_mixed_zones(names, groups, zones, [len(track) for track in tracks])
+    positions = []
+    for i, (track, name) in enumerate(zip(tracks, names, strict=True)):
+        if len(track) == 0:
+            positions.append(np.zeros((0, 2)))
+            continue
+        try:
+            easting, northing, zones[i] = latlon_to_utm(
+                track.latitude, track.longitude, zone=zones[i]
+            )
+        except GpsError as exc:
+            raise GpsError(f"{name} ({track.path}): {exc}") from None
+        positions.append(
+            np.column_stack(
+                (np.asarray(easting, dtype=np.float64), np.asarray(northing, dtype=np.float64))
+            )
+        )
+    return positions, zones
+
+
+def _refuse_mixed_zones(
+    names: Sequence[str], sites: Sequence[str], zones: Sequence[str], sizes: Sequence[int]
+) -> None:
+    """Every run of a site in the site's main zone (the zone of most runs, then most fixes)."""
+    for site in dict.fromkeys(sites):
+        members = [i for i, s in enumerate(sites) if s == site and zones[i]]
+        votes: dict[str, tuple[int, int]] = {}
+        for i in members:
+            runs, fixes = votes.get(zones[i], (0, 0))
+            votes[zones[i]] = (runs + 1, fixes + sizes[i])
+        if len(votes) < 2:
+            continue
+        main = max(votes, key=lambda z: votes[z])
+        odd = [f"{names[i]} ({zones[i]})" for i in members if zones[i] != main]
+        where = f"site {site!r}" if site else "the dataset"
+        raise GpsError(
+            f"UTM zones differ within {where}: {', '.join(odd)} against {main} for the other "
+            "runs (swapped latitude/longitude in its GPS file?); fix the file, force one zone "
+            "with data.zone, or allow it with data.allow_mixed_zones=true"
+        )
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ from vinelpr.datasets.campaigns import (
 )
 from vinelpr.datasets.gps import (
     DEFAULT_MAX_GAP_S,
+    DEFAULT_MAX_SPEED,
     GpsTrack,
     associate,
     read_gps_csv,
@@ -257,7 +258,9 @@ def _campaign_tables(
     return tables
 
 
-def _collect_runs(root: Path, vmd: Path, report: LoadReport) -> list[_RunScans]:
+def _collect_runs(
+    root: Path, vmd: Path, report: LoadReport, max_speed: float | None
+) -> list[_RunScans]:
     """Every parsable run folder with scans and a usable gps.csv; the rest goes to report."""
     runs: list[_RunScans] = []
     for site_dir in _subfolders(vmd):
@@ -289,7 +292,7 @@ def _collect_runs(root: Path, vmd: Path, report: LoadReport) -> list[_RunScans]:
             if not gps_file.is_file():
                 report.skip(RUN_WITHOUT_GPS, f"{shown} (no gps.csv; {num_scans} scans)")
                 continue
-            track = read_gps_csv(gps_file)
+            track = read_gps_csv(gps_file, max_speed=max_speed)
             report.skip(INVALID_GPS_FIX, str(gps_file.relative_to(root)), track.num_invalid)
             if len(track) == 0:
                 report.skip(
@@ -307,13 +310,17 @@ def read_tempo_vine(
     *,
     max_gap: float = DEFAULT_MAX_GAP_S,
     zone: str | None = None,
+    allow_mixed_zones: bool = False,
+    max_speed: float | None = DEFAULT_MAX_SPEED,
 ) -> tuple[Manifest, LoadReport]:
     """Read a TEMPO-VINE export into a Manifest (one row per scan with a GPS position).
 
     Unknown site or run folder names, non-integer scan names, runs without a usable
     ``gps.csv`` and scans without a fix within ``max_gap`` seconds are skipped and
-    counted in the returned LoadReport. The UTM ``zone`` is inferred once from all
-    fixes when None. Raises DatasetError when no scan is left.
+    counted in the returned LoadReport. Each run's UTM zone is the one its own fixes lie
+    in (``zone`` forces one); runs of one site in different zones are refused unless
+    ``allow_mixed_zones``. GPS jumps faster than ``max_speed`` m/s are refused (see
+    :func:`~vinelpr.datasets.gps.read_gps_csv`). Raises DatasetError when no scan is left.
     """
     root = Path(root).absolute()
     report = LoadReport(root=str(root), layout=LAYOUT)
@@ -321,14 +328,20 @@ def read_tempo_vine(
     if vmd is None:
         raise DatasetError(f"{root} is not a TEMPO-VINE export: no vmd/ folder")
 
-    runs = _collect_runs(root, vmd, report)
+    runs = _collect_runs(root, vmd, report, max_speed)
     if not runs:
         raise DatasetError(f"no usable scans in TEMPO-VINE export {root}:\n{report}")
     tables = _campaign_tables(vmd, sorted({r.site for r in runs}), report)
-    positions, zone_out = tracks_to_utm([r.track for r in runs], zone=zone)
+    positions, zones = tracks_to_utm(
+        [r.track for r in runs],
+        zone=zone,
+        labels=[f"run {r.folder.relative_to(vmd)}" for r in runs],
+        sites=[r.site for r in runs],
+        allow_mixed_zones=allow_mixed_zones,
+    )
 
     parts: list[Manifest] = []
-    for entry, fix_xy in zip(runs, positions, strict=True):
+    for entry, fix_xy, zone_out in zip(runs, positions, zones, strict=True):
         table = tables[entry.site]
         campaign = table.get(entry.campaign) if table is not None else None
         if table is not None and campaign is None:

@@ -9,7 +9,7 @@ from vinelpr.io.clouds import (
     read_cloud_with_report,
     write_cloud,
 )
-from vinelpr.io.gps import latlon_to_utm, parse_utm_zone, utm_to_latlon, utm_zone
+from vinelpr.io.gps import latlon_to_utm, parse_utm_zone, utm_to_latlon, utm_zone, utm_zones
 
 __all__ = [
     "NonFinitePointsWarning",
@@ -20,5 +20,6 @@ __all__ = [
     "read_cloud_with_report",
     "utm_to_latlon",
     "utm_zone",
+    "utm_zones",
     "write_cloud",
 ]

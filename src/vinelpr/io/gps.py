@@ -27,6 +27,10 @@ FALSE_NORTHING_SOUTH = 10_000_000.0
 LAT_MIN, LAT_MAX = -80.0, 84.0
 #: Explicit zones may be forced on points this far (degrees) from their central meridian.
 MAX_LON_OFFSET = 45.0
+#: Coordinates accepted as UTM (metres): eastings of the grid, northings from the equator
+#: (with 100 km of slack for tracks that cross it) to the pole.
+EASTING_RANGE = (0.0, 1_000_000.0)
+NORTHING_RANGE = (-100_000.0, 10_100_000.0)
 
 _N = FLATTENING / (2 - FLATTENING)
 _E = np.sqrt(FLATTENING * (2 - FLATTENING))  # first eccentricity
@@ -115,6 +119,23 @@ def _check_latlon(lat: np.ndarray, lon: np.ndarray) -> None:
         )
 
 
+def utm_zones(lat: np.ndarray | float, lon: np.ndarray | float) -> np.ndarray:
+    """The UTM zone of every position (``"32N"``...), as an array of strings."""
+    lat_arr, lon_arr = np.broadcast_arrays(
+        np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
+    )
+    _check_latlon(lat_arr, lon_arr)
+    wrapped = _wrap(lon_arr)
+    number = np.minimum(np.floor((wrapped + 180.0) / 6.0).astype(np.int64) + 1, 60)
+    norway = (lat_arr >= 56.0) & (lat_arr < 64.0) & (wrapped >= 3.0) & (wrapped < 12.0)
+    number = np.where(norway, 32, number)
+    svalbard = (lat_arr >= 72.0) & (lat_arr <= 84.0) & (wrapped >= 0.0) & (wrapped < 42.0)
+    bands = np.select([wrapped < 9.0, wrapped < 21.0, wrapped < 33.0], [31, 33, 35], 37)
+    number = np.where(svalbard, bands, number)
+    hemisphere = np.where(lat_arr >= 0.0, "N", "S")
+    return np.char.add(number.astype(str), hemisphere)
+
+
 def utm_zone(lat: np.ndarray | float, lon: np.ndarray | float) -> str:
     """The UTM zone (e.g. ``"32N"``) of the mean position of the data."""
     lat_arr = np.asarray(lat, dtype=np.float64)
@@ -186,7 +207,25 @@ def latlon_to_utm(
     eta = eta_p + (_ALPHA * np.cos(arg_xi) * np.sinh(arg_eta)).sum(axis=-1)
     easting = FALSE_EASTING + K0 * _RECTIFYING * eta
     northing = K0 * _RECTIFYING * xi + (0.0 if north else FALSE_NORTHING_SOUTH)
+    _check_utm_range(easting, northing, zone)
     return _scalar_or_array(easting, scalar), _scalar_or_array(northing, scalar), zone
+
+
+def _check_utm_range(easting: np.ndarray, northing: np.ndarray, zone: str) -> None:
+    """Refuse coordinates outside the UTM grid (a position far from its zone)."""
+    if not easting.size:
+        return
+    bad = (easting < EASTING_RANGE[0]) | (easting > EASTING_RANGE[1])
+    bad |= (northing < NORTHING_RANGE[0]) | (northing > NORTHING_RANGE[1])
+    if bad.any():
+        first = int(np.flatnonzero(bad.ravel())[0])
+        raise GpsError(
+            f"{int(bad.sum())} positions fall outside the UTM range of zone {zone} (first: "
+            f"easting {easting.ravel()[first]:,.0f} m, northing {northing.ravel()[first]:,.0f} "
+            f"m; the range is {EASTING_RANGE[0]:,.0f}..{EASTING_RANGE[1]:,.0f} m east, "
+            f"{NORTHING_RANGE[0]:,.0f}..{NORTHING_RANGE[1]:,.0f} m north): positions far from "
+            "the zone, or latitude and longitude swapped?"
+        )
 
 
 def _tau_from_conformal(tau_p: np.ndarray) -> np.ndarray:

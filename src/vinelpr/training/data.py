@@ -159,7 +159,14 @@ def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
         raise ConfigError("data.root: the dataset to train on is required")
     layout = config.data.layout
     detected = detect_layout(root) if layout == "auto" else layout.replace("-", "_")
-    options = {} if detected == "manifest" else {"max_gap": config.data.gps_max_gap_s}
+    data = config.data
+    options: dict[str, object] = {"max_gap": data.gps_max_gap_s}
+    if detected in ("tempo_vine", "blt"):
+        options.update(
+            zone=data.zone, allow_mixed_zones=data.allow_mixed_zones, max_speed=data.gps_max_speed
+        )
+    if detected == "manifest":
+        options = {}
     return load_dataset(root, layout=detected, warn=False, **options)
 
 
