@@ -206,7 +206,7 @@ def read_generic(
     if times is not None and not times_file.is_file():
         raise DatasetError(f"scan times file {times_file} does not exist")
 
-    files = list_cloud_files(scan_dir)
+    files = list_cloud_files(scan_dir, report)
     if not files:
         raise DatasetError(f"no scan files ({', '.join(SCAN_EXTENSIONS)}) in {scan_dir}")
     kind, pose_xy, pose_times = read_pose_file(pose_file, plane)

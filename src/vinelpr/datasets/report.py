@@ -13,6 +13,7 @@ RUN_WITHOUT_GPS = "run without usable GPS"
 INVALID_GPS_FIX = "GPS fix marked invalid"
 SCAN_WITHOUT_POSE = "scan without a pose"
 UNSUPPORTED_FILE = "file type not readable as a scan"
+SCAN_IS_FOLDER = "scan path is a folder, not a file"
 
 _EXAMPLES = 5
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vinelpr.datasets.report import NON_INTEGER_SCAN, UNSUPPORTED_FILE, LoadReport
+from vinelpr.datasets.report import NON_INTEGER_SCAN, SCAN_IS_FOLDER, UNSUPPORTED_FILE, LoadReport
 from vinelpr.io.clouds import READ_EXTENSIONS
 
 #: File extensions vinelpr.io.read_cloud reads.
@@ -16,9 +16,22 @@ SCAN_EXTENSIONS: tuple[str, ...] = READ_EXTENSIONS
 _INTEGER = re.compile(r"^\d+$")
 
 
-def _visible_files(folder: Path) -> list[os.DirEntry[str]]:
+def _visible_files(
+    folder: Path, report: LoadReport | None = None, root: Path | None = None
+) -> list[os.DirEntry[str]]:
+    """Visible files of ``folder``; folders named like scans (``123.csv/``) are counted in
+    ``report`` rather than passed over in silence."""
+    files = []
     with os.scandir(folder) as entries:
-        return [e for e in entries if not e.name.startswith(".") and e.is_file()]
+        for entry in entries:
+            if entry.name.startswith("."):
+                continue
+            if entry.is_file():
+                files.append(entry)
+            elif report is not None and os.path.splitext(entry.name)[1].lower() in SCAN_EXTENSIONS:
+                shown = os.path.relpath(entry.path, root) if root is not None else entry.path
+                report.skip(SCAN_IS_FOLDER, shown)
+    return files
 
 
 def list_timestamped_scans(
@@ -31,7 +44,7 @@ def list_timestamped_scans(
     """
     stamps: list[int] = []
     paths: list[str] = []
-    for entry in _visible_files(folder):
+    for entry in _visible_files(folder, report, root):
         stem, ext = os.path.splitext(entry.name)
         shown = os.path.relpath(entry.path, root) if root is not None else entry.path
         if ext.lower() not in SCAN_EXTENSIONS:
@@ -46,14 +59,15 @@ def list_timestamped_scans(
     return timestamps[order], [paths[i] for i in order]
 
 
-def list_cloud_files(folder: Path) -> list[Path]:
-    """Readable cloud files in ``folder`` in sequence order.
+def list_cloud_files(folder: Path, report: LoadReport | None = None) -> list[Path]:
+    """Readable cloud files in ``folder`` in sequence order (folders named like scans are
+    counted in ``report``).
 
     Names whose stems are all integers sort numerically, otherwise by name.
     """
     files = [
         Path(e.path)
-        for e in _visible_files(folder)
+        for e in _visible_files(folder, report)
         if os.path.splitext(e.name)[1].lower() in SCAN_EXTENSIONS
     ]
     if files and all(_INTEGER.match(p.stem) for p in files):
