@@ -53,12 +53,21 @@ def _write_all(handle: BinaryIO, data: bytes) -> None:
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically and return the path."""
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as handle:
-            _write_all(handle, data)
-            handle.flush()
-            os.fsync(handle.fileno())
+    """Write ``data`` to ``path`` atomically and return the path.
+
+    A failed write (a full disk) leaves ``path`` as it was and raises ``OSError`` naming
+    ``path``.
+    """
+    try:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as handle:
+                _write_all(handle, data)
+                handle.flush()
+                os.fsync(handle.fileno())
+    except OSError as exc:
+        if exc.filename is None or ".tmp" in str(exc.filename):
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise
     return Path(path)
 
 

@@ -42,9 +42,9 @@ class RerankTrainConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1 or not self.lr > 0:
+        if self.epochs < 1 or self.batch_size < 1 or not 0 < self.lr <= 1:
             raise RetrievalError(
-                f"re-ranking training needs epochs >= 1, batch_size >= 1 and lr > 0, got "
+                f"re-ranking training needs epochs >= 1, batch_size >= 1 and 0 < lr <= 1, got "
                 f"{self.epochs}, {self.batch_size}, {self.lr}"
             )
 
