@@ -25,14 +25,18 @@ def nonfinite_tensors(state: Mapping[str, Any]) -> list[str]:
     ]
 
 
-def require_finite_state(state: Mapping[str, Any], what: str) -> None:
-    """Raise :class:`NonFiniteError` when a tensor of ``state`` holds NaN or infinity."""
+def require_finite_state(state: Mapping[str, Any], what: str, saving: bool = True) -> None:
+    """Raise :class:`NonFiniteError` when a tensor of ``state`` holds NaN or infinity
+    (``saving``: ``what`` is about to be written, else it was just read)."""
     bad = nonfinite_tensors(state)
     if bad:
-        raise NonFiniteError(
-            f"refusing to save {what}: {len(bad)} of {len(state)} tensors hold NaN or infinity "
-            f"(first: {bad[0]}); the training diverged (lower the learning rate)"
-        )
+        counts = f"{len(bad)} of {len(state)} tensors hold NaN or infinity (first: {bad[0]})"
+        if saving:
+            raise NonFiniteError(
+                f"refusing to save {what}: {counts}; the training diverged (lower the learning "
+                "rate)"
+            )
+        raise NonFiniteError(f"{what}: {counts}; the training that wrote it diverged")
 
 
 def require_finite_rows(values: np.ndarray, what: str, labels: Any = None) -> None:

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
-from vinelpr.errors import BundleError
+from vinelpr.errors import BundleError, VinelprError
 from vinelpr.finite import require_finite_state
 from vinelpr.io.arrays import load_npz
 from vinelpr.utils import atomic_path
@@ -420,6 +420,7 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
             raise BundleError(f"{source}: {MODEL} unreadable: {exc}") from None
         if not isinstance(state_dict, dict):
             raise BundleError(f"{source}: {MODEL} holds no state dict")
+        require_finite_state(state_dict, f"{source}: {MODEL}", saving=False)
         head = None
         rerank = config.get("rerank")
         if rerank is not None:
@@ -447,7 +448,7 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
             vinelpr_version=str(reader.manifest.get("vinelpr_version", "")),
         )
     except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, BundleError):
+        if isinstance(exc, VinelprError):
             raise
         raise BundleError(f"{source}: {CONFIG} malformed: {exc!r}") from None
     finally:

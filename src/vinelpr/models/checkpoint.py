@@ -107,6 +107,7 @@ def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     for key, kind in (("model", str), ("config", dict), ("state_dict", dict), ("extra", dict)):
         if not isinstance(payload.get(key), kind):
             raise CheckpointError(f"{source}: checkpoint field {key!r} missing or malformed")
+    require_finite_state(payload["state_dict"], f"checkpoint {source}", saving=False)
     return payload
 
 

@@ -90,9 +90,11 @@ def load_head(path: str | os.PathLike[str], device: str | torch.device = "cpu") 
         training = json.loads(_field(payload, "training", str, source))
     except json.JSONDecodeError as exc:
         raise HeadFileError(f"{source}: malformed JSON field: {exc}") from None
+    state = _field(payload, "state_dict", dict, source)
+    require_finite_state(state, f"re-ranking head {source}", saving=False)
     try:
         head = RerankHead.from_config(config)
-        head.load_state_dict(_field(payload, "state_dict", dict, source))
+        head.load_state_dict(state)
     except (TypeError, VinelprError, RuntimeError) as exc:
         raise HeadFileError(f"{source}: head config or weights do not fit: {exc}") from None
     keys = _field(payload, "training_query_keys", torch.Tensor, source)
