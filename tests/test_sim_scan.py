@@ -133,7 +133,7 @@ def test_far_wall_noise_grows_with_range(model: str) -> None:
 def test_mid360_angular_error_scatters_a_far_wall_more_than_the_vlp16() -> None:
     def scatter(model: str) -> float:
         # on a flat wall, the angular error shows as range error growing with incidence
-        sensor, _, error, rng_true, cos_inc, xyz = _wall_errors(model, 25.0, 0.8, seed=3)
+        sensor, _, error, rng_true, cos_inc, _xyz = _wall_errors(model, 25.0, 0.8, seed=3)
         predicted = sensor.range_sigma(rng_true, 0.8 * cos_inc)
         return float(np.std(error / predicted))
 

@@ -26,9 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from vinelpr.config import FusionConfig
-from vinelpr.errors import CalibrationError, DatasetError
+from vinelpr.errors import CalibrationError, DatasetError, VinelprError
 from vinelpr.fusion.early import fuse_livox_velodyne, point_range
 from vinelpr.fusion.pairing import pair_by_timestamp
+from vinelpr.io.arrays import load_npz
+from vinelpr.locking import lock_folder
 from vinelpr.utils import atomic_path, atomic_write_text
 
 __all__ = ["FUSED_SENSOR", "FuseReport", "fuse_dataset", "relative_extrinsic"]
@@ -128,9 +130,9 @@ def _read_existing_stats(task: _PairTask, range_mode: str) -> dict | None:
             os.stat(task.livox).st_mtime_ns, os.stat(task.velodyne).st_mtime_ns
         ):
             return None
-        with np.load(target, allow_pickle=False) as data:
-            return _cloud_stats(data["points"], data["source"], range_mode, task.stage)
-    except (OSError, ValueError, KeyError, EOFError):
+        data = load_npz(target, error=DatasetError)
+        return _cloud_stats(data["points"], data["source"], range_mode, task.stage)
+    except (OSError, KeyError, VinelprError):  # unreadable or truncated: fused again
         return None
 
 
@@ -181,8 +183,8 @@ def _write_pictures(tasks: list[_PairTask], out_root: Path, config: FusionConfig
     for task in tasks:
         first_per_stage.setdefault(task.stage, task)
     for stage, task in first_per_stage.items():
-        with np.load(task.target, allow_pickle=False) as data:
-            points, source = data["points"], data["source"]
+        data = load_npz(task.target, error=DatasetError)
+        points, source = data["points"], data["source"]
         plot_fused_cloud(
             points,
             source,
@@ -209,15 +211,33 @@ def fuse_dataset(
     sensors); another folder receives a mirror of the layout with only the fused
     scans plus the GPS, campaign and calibration files, so it loads on its own.
     With ``pictures``, a picture of the first fused scan of each stage is saved as
-    ``fusion_<stage>.png`` in the output root.
+    ``fusion_<stage>.png`` in the output root. The output root is locked meanwhile;
+    ``force`` (re-fuse every pair) also breaks a stale lock left by a dead process.
     """
+    root = Path(root).resolve()
+    if not root.is_dir():
+        raise DatasetError(f"dataset root {root} does not exist or is not a folder")
+    out_root = Path(out).resolve() if out is not None else root
+    with lock_folder(out_root, "fused dataset", force=force):
+        return _fuse(
+            root, out_root, config or FusionConfig(), workers, force, progress, pictures, echo
+        )
+
+
+def _fuse(
+    root: Path,
+    out_root: Path,
+    config: FusionConfig,
+    workers: int,
+    force: bool,
+    progress: bool,
+    pictures: bool,
+    echo: Callable[[str], None] | None,
+) -> FuseReport:
     from tqdm.auto import tqdm
 
     from vinelpr.datasets import load_dataset, read_calibration_yaml
 
-    config = config or FusionConfig()
-    root = Path(root).resolve()
-    out_root = Path(out).resolve() if out is not None else root
     manifest = load_dataset(root, warn=False)
     manifest = manifest.where(sensor=["livox", "velodyne"])
     if len(manifest) == 0:

@@ -21,7 +21,6 @@ truncated or corrupt file is a :class:`~vinelpr.errors.BundleError`.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import io
 import json
 import os
@@ -34,7 +33,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
 from vinelpr.errors import BundleError, VinelprError
+from vinelpr.finite import require_finite_state
+from vinelpr.io.arrays import load_npz
 from vinelpr.utils import atomic_path
 
 if TYPE_CHECKING:
@@ -61,6 +63,8 @@ MODEL = "model.pt"
 HEAD = "head.pt"
 DATABASE = "database.npz"
 _TEXT_COLUMNS = ("site", "campaign", "stage", "run", "sensor", "path")
+#: Largest map database read (descriptors and columns together).
+MAX_DATABASE_BYTES = 4 << 30
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,16 @@ class MapDatabase:
                 raise BundleError(f"map column {name!r} must have {n} entries")
         if len(np.unique(self.ids)) != n:
             raise BundleError("map scan ids are not unique")
+        for name in ("descriptors", "easting", "northing"):
+            values = np.asarray(getattr(self, name))
+            if values.dtype.kind not in "fiu":
+                raise BundleError(f"map column {name!r} is not numeric ({values.dtype})")
+            bad = ~np.isfinite(values.reshape(n, -1)).all(axis=1)
+            if bad.any():
+                raise BundleError(
+                    f"{int(bad.sum())} of {n} map scans have a NaN or infinite {name} "
+                    f"(first: id {int(np.asarray(self.ids)[np.flatnonzero(bad)[0]])})"
+                )
 
     def __len__(self) -> int:
         return int(self.descriptors.shape[0])
@@ -241,15 +255,13 @@ class MapInfo:
 
 
 def _sha256(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
+    return sha256_bytes(data)
 
 
 def _torch_bytes(payload: Any) -> bytes:
-    import torch
+    from vinelpr.models.checkpoint import torch_bytes
 
-    buffer = io.BytesIO()
-    torch.save(payload, buffer)
-    return buffer.getvalue()
+    return torch_bytes(payload)
 
 
 def _head_bytes(head: RerankHead) -> bytes:
@@ -271,6 +283,7 @@ def write_bundle(path: str | os.PathLike[str], bundle: MapBundle) -> Path:
     """Write ``bundle`` to ``path`` atomically (an uncompressed zip, see the module doc)."""
     from vinelpr import __version__
 
+    require_finite_state(bundle.state_dict, f"map bundle {path}")
     members = {
         CONFIG: json.dumps(bundle.config_dict(), indent=2, allow_nan=False).encode("utf-8"),
         MODEL: _torch_bytes({k: v.detach().cpu() for k, v in bundle.state_dict.items()}),
@@ -291,6 +304,7 @@ def write_bundle(path: str | os.PathLike[str], bundle: MapBundle) -> Path:
             archive.writestr(MANIFEST, json.dumps(manifest, indent=2) + "\n")
             for name, data in members.items():
                 archive.writestr(name, data)
+    write_checksum(target)
     return target
 
 
@@ -320,6 +334,24 @@ class _Reader:
         if not isinstance(members, dict) or not {CONFIG, MODEL, DATABASE} <= set(members):
             raise BundleError(f"{path}: manifest lists no {CONFIG}, {MODEL} and {DATABASE}")
         self.members: dict[str, str] = members
+        self._check_sizes()
+
+    def _check_sizes(self) -> None:
+        """Bundles store their members uncompressed: a member is never larger than the
+        file, so nothing is inflated before its checksum is known to match."""
+        size = self.path.stat().st_size
+        for info in self.archive.infolist():
+            if info.compress_type != zipfile.ZIP_STORED or info.file_size != info.compress_size:
+                raise BundleError(
+                    f"{self.path}: member {info.filename!r} is compressed "
+                    f"({info.compress_size} bytes declared to inflate to {info.file_size}); "
+                    "vinelpr bundles store their members uncompressed (corrupt or forged file)"
+                )
+            if info.file_size > size:
+                raise BundleError(
+                    f"{self.path}: member {info.filename!r} declares {info.file_size} bytes, more "
+                    f"than the whole file ({size}): truncated or corrupt"
+                )
 
     def _raw(self, name: str) -> bytes:
         try:
@@ -344,11 +376,18 @@ class _Reader:
             raise BundleError(f"{self.path}: member {name!r} is not valid JSON: {exc}") from None
 
     def database(self, zone: str) -> MapDatabase:
+        arrays = load_npz(
+            self.read(DATABASE),
+            name=f"{self.path}: {DATABASE}",
+            max_bytes=MAX_DATABASE_BYTES,
+            compressed=False,
+            error=BundleError,
+        )
         try:
-            with np.load(io.BytesIO(self.read(DATABASE)), allow_pickle=False) as data:
-                arrays = {name: data[name] for name in data.files}
             return MapDatabase(zone=zone, **arrays)
-        except (ValueError, OSError, EOFError, TypeError, zipfile.BadZipFile) as exc:
+        except BundleError as exc:
+            raise BundleError(f"{self.path}: {DATABASE}: {exc}") from None
+        except TypeError as exc:
             raise BundleError(f"{self.path}: {DATABASE} malformed: {exc}") from None
 
     def close(self) -> None:
@@ -367,6 +406,8 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
     import torch
 
     source = Path(path)
+    if source.is_file():
+        verify_checksum(source, "map bundle")
     reader = _Reader(source)
     try:
         config = reader.json(CONFIG)
@@ -381,6 +422,7 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
             raise BundleError(f"{source}: {MODEL} unreadable: {exc}") from None
         if not isinstance(state_dict, dict):
             raise BundleError(f"{source}: {MODEL} holds no state dict")
+        require_finite_state(state_dict, f"{source}: {MODEL}", saving=False)
         head = None
         rerank = config.get("rerank")
         if rerank is not None:
@@ -390,6 +432,7 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
         if extrinsics is not None:
             extrinsic = np.asarray(extrinsics["T_livox_velodyne"], dtype=np.float64)
         zone = str(config.get("zone") or "")
+        _check_settings(config, source)
         return MapBundle(
             model_name=str(_config_field(model, "name", str, source)),
             model_config=_config_field(model, "config", dict, source),
@@ -408,7 +451,7 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
             vinelpr_version=str(reader.manifest.get("vinelpr_version", "")),
         )
     except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, BundleError):
+        if isinstance(exc, VinelprError):
             raise
         raise BundleError(f"{source}: {CONFIG} malformed: {exc!r}") from None
     finally:
@@ -425,6 +468,31 @@ def _descriptor_settings(value: Any, source: Path) -> dict[str, Any]:
         return DescriptorSpec.from_dict(value).to_dict()
     except (VinelprError, TypeError, ValueError) as exc:
         raise BundleError(f"{source}: {CONFIG} descriptor: {exc}") from None
+
+
+def _check_settings(config: dict[str, Any], source: Path) -> None:
+    """Validate the settings a localiser uses (an edited ``config.json`` fails here, before
+    any scan is read, with the key named)."""
+    from vinelpr.config import FusionConfig, validate_config
+    from vinelpr.errors import ConfigError
+    from vinelpr.preprocess.backbone import ModelInputConfig
+
+    sections = [("input_config", ModelInputConfig, config.get("input_config"))]
+    if config.get("fusion") is not None:
+        sections.append(("fusion", FusionConfig, config.get("fusion")))
+    for key, schema, value in sections:
+        if not isinstance(value, dict):
+            raise BundleError(f"{source}: {CONFIG} field {key!r} missing or not an object")
+        try:
+            validate_config(value, schema)
+        except ConfigError as exc:
+            detail = str(exc).removeprefix("invalid configuration: ")
+            raise BundleError(
+                f"{source}: {CONFIG} {key} is invalid: {detail} (was the bundle edited?)"
+            ) from None
+    scale = config.get("distance_scale", 1.0)
+    if not isinstance(scale, (int, float)) or not np.isfinite(scale) or scale <= 0:
+        raise BundleError(f"{source}: {CONFIG} distance_scale {scale!r} is not a positive number")
 
 
 def _read_head(data: bytes, source: Path) -> RerankHead:

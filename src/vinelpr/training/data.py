@@ -90,16 +90,21 @@ class CloudStore:
         config: ModelInputConfig,
         cache_root: Path | None = None,
         reader: Reader | None = None,
+        force: bool = False,
     ) -> None:
         self.paths = [str(p) for p in paths]
         self.config = config
         self.reader = reader or _default_reader
         settings = config.model_dump(mode="json")
         self._normalized_cache = (
-            CloudCache(cache_root, settings, namespace="train_normalized") if cache_root else None
+            CloudCache(cache_root, settings, namespace="train_normalized", force=force)
+            if cache_root
+            else None
         )
         self._input_cache = (
-            CloudCache(cache_root, settings, namespace="model_input") if cache_root else None
+            CloudCache(cache_root, settings, namespace="model_input", force=force)
+            if cache_root
+            else None
         )
 
     def __len__(self) -> int:
@@ -154,7 +159,14 @@ def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
         raise ConfigError("data.root: the dataset to train on is required")
     layout = config.data.layout
     detected = detect_layout(root) if layout == "auto" else layout.replace("-", "_")
-    options = {} if detected == "manifest" else {"max_gap": config.data.gps_max_gap_s}
+    data = config.data
+    options: dict[str, object] = {"max_gap": data.gps_max_gap_s}
+    if detected in ("tempo_vine", "blt"):
+        options.update(
+            zone=data.zone, allow_mixed_zones=data.allow_mixed_zones, max_speed=data.gps_max_speed
+        )
+    if detected == "manifest":
+        options = {}
     return load_dataset(root, layout=detected, warn=False, **options)
 
 
