@@ -132,3 +132,22 @@ def test_default_zone_centres_are_deterministic_and_separated() -> None:
     assert len(splits.default_zone_centres(xy, num_zones=5)) == 2  # only two separated areas
     default = splits.zone_split(_points([tuple(p) for p in xy]), num_zones=1)
     assert sorted(default.test.timestamp.tolist()) == list(range(10))  # the dense cluster
+
+
+def test_share_limited_radius_by_hand():
+    from vinelpr.datasets.splits import share_limited_radius
+
+    # ten scans 0..9 m east of a zone centre at the origin
+    positions = np.column_stack([np.arange(10.0), np.zeros(10)])
+    centres = np.zeros((1, 2))
+    # 30 % of 10 scans = 3: keep x = 0, 1, 2; halfway to the fourth scan
+    assert share_limited_radius(positions, centres, 8.0, 0.3) == 2.5
+    # the zone already holds few enough: the radius stays
+    assert share_limited_radius(positions, centres, 1.5, 0.3) == 1.5
+    assert share_limited_radius(positions, centres, 20.0, 1.0) == 20.0
+    # ties at the limit shrink below the tied distance (two scans at 1 m, limit 2)
+    tied = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [5.0, 0.0], [6.0, 0.0]])
+    assert share_limited_radius(tied, centres, 10.0, 0.4) == 0.5
+    assert share_limited_radius(tied, centres, 10.0, 0.1) == 0.0
+    with pytest.raises(DatasetError):
+        share_limited_radius(positions, centres, 8.0, 0.0)

@@ -104,6 +104,7 @@ def make_config(data: Path, runs: Path, name: str, *overrides: str) -> TrainingR
         "train.progress=false",
         "validation.zones=2",
         "validation.zone_radius=12",
+        "validation.max_share=1.0",  # the figures below were measured with whole zones
     ]
     return load_config(None, [*base, *overrides], schema=TrainingRunConfig)
 
@@ -437,6 +438,31 @@ def test_unreadable_or_empty_scans_are_errors_naming_the_file(tmp_path: Path) ->
         store.normalized(0)
     with pytest.raises(DatasetError, match=r"far\.csv"):
         store.model_input(1)
+
+
+def test_validation_zones_hold_out_at_most_their_share(corridor: Path) -> None:
+    from vinelpr.datasets.splits import zone_mask
+    from vinelpr.training import prepare_data
+
+    whole = prepare_data(make_config(corridor, Path("unused"), "w"))
+    capped = prepare_data(make_config(corridor, Path("unused"), "c", "validation.max_share=0.15"))
+    total = len(whole.train) + len(whole.validation)
+    assert len(whole.validation) > 0.15 * total  # 12 m zones hold more than the share
+    assert 0 < len(capped.validation) <= 0.15 * total
+    assert len(capped.train) + len(capped.validation) == total
+    assert 0 < capped.validation_radius < 12.0
+    np.testing.assert_array_equal(capped.validation_centres, whole.validation_centres)
+    inside = zone_mask(
+        np.concatenate([capped.train.positions(), capped.validation.positions()]),
+        capped.validation_centres,
+        capped.validation_radius,
+    )
+    assert inside.sum() == len(capped.validation)
+    assert capped.validation_zones() == {
+        "centres": capped.validation_centres.tolist(),
+        "radius": capped.validation_radius,
+    }
+    assert any(f"of {total})" in note and "%" in note for note in capped.notes)
 
 
 def test_a_single_sequence_trains_without_validation_and_says_so(corridor: Path) -> None:

@@ -169,6 +169,28 @@ def zone_mask(
     return distance <= radius
 
 
+def share_limited_radius(
+    positions: np.ndarray, centres: np.ndarray, radius: float, max_share: float
+) -> float:
+    """The largest radius <= ``radius`` whose discs around ``centres`` hold at most
+    ``max_share`` of ``positions`` (0.0 when even the nearest position exceeds it)."""
+    if not 0.0 < max_share <= 1.0 or radius <= 0:
+        raise DatasetError(f"need 0 < max_share <= 1 and radius > 0, got {max_share}, {radius}")
+    xy = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+    centres = np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+    if len(centres) == 0 or len(xy) == 0:
+        return float(radius)
+    distance = np.sort(cKDTree(centres).query(xy, k=1)[0])
+    limit = int(np.floor(max_share * len(xy) + 1e-9))
+    if limit >= len(xy) or distance[limit] > radius:
+        return float(radius)
+    below = distance[distance < distance[limit]]
+    if len(below) == 0:
+        return 0.0
+    # halfway between the last position kept and the first one that would exceed the share
+    return float((below[-1] + distance[limit]) / 2.0)
+
+
 @dataclass(frozen=True)
 class ZoneSplit:
     """Train/test split by test zones (discs of ``radius`` around ``centres``)."""

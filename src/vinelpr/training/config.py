@@ -220,7 +220,8 @@ class ValidationConfig(StrictModel):
     """Validation on held-out zones of the training scans.
 
     ``zones`` discs of ``zone_radius`` m (centres chosen deterministically among the
-    training scans) are held out of training. Every held-out scan is a query against
+    training scans) are held out of training; the radius shrinks so that the discs hold
+    at most ``max_share`` of the training scans. Every held-out scan is a query against
     the held-out scans of the other sequences (other runs or campaigns); Recall@1 and
     Recall@1% are pooled over all queries (true match within ``radius`` m).
     """
@@ -228,6 +229,9 @@ class ValidationConfig(StrictModel):
     enabled: bool = True
     zones: int = Field(2, ge=1)
     zone_radius: float = Field(10.0, gt=0.0, le=100_000.0)
+    max_share: float = Field(
+        0.15, gt=0.0, le=1.0, description="largest share of the training scans held out"
+    )
     radius: float = Field(5.0, gt=0.0, le=100_000.0)
     every: int = Field(1, ge=1, description="validate every N epochs (and the last)")
     batch_size: int = Field(32, ge=1)

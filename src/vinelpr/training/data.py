@@ -16,13 +16,20 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from vinelpr.datasets import Manifest, TrainingPairs, load_dataset, resample_by_distance
 from vinelpr.datasets.loader import detect_layout
 from vinelpr.datasets.neighbours import training_pairs
-from vinelpr.datasets.splits import default_zone_centres, tempo_vine_train, zone_mask, zone_split
+from vinelpr.datasets.splits import (
+    default_zone_centres,
+    share_limited_radius,
+    tempo_vine_train,
+    zone_mask,
+    zone_split,
+)
 from vinelpr.errors import ConfigError, DatasetError, VinelprError
 from vinelpr.preprocess.backbone import (
     ModelInput,
@@ -149,7 +156,17 @@ class TrainingData:
     pairs: TrainingPairs
     validation: Manifest | None
     validation_centres: np.ndarray | None
+    validation_radius: float = 0.0
     notes: list[str] = field(default_factory=list)
+
+    def validation_zones(self) -> dict[str, Any] | None:
+        """The held-out zones as plain values (stored with checkpoints), or None."""
+        if self.validation_centres is None:
+            return None
+        return {
+            "centres": np.asarray(self.validation_centres, float).tolist(),
+            "radius": float(self.validation_radius),
+        }
 
 
 def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
@@ -227,6 +244,7 @@ def prepare_data(config: TrainingRunConfig) -> TrainingData:
     manifest = resample_by_distance(manifest, config.data.resample_distance)
     notes = [f"{len(manifest)} {config.selection.sensor} scans selected"]
     validation = centres = None
+    validation_radius = 0.0
     if config.validation.enabled and manifest.num_sequences() < 2:
         # retrieval validation needs a second traversal of the same place
         notes.append(
@@ -236,25 +254,29 @@ def prepare_data(config: TrainingRunConfig) -> TrainingData:
     elif config.validation.enabled:
         val = config.validation
         centres = default_zone_centres(manifest, num_zones=val.zones, radius=val.zone_radius)
-        inside = zone_mask(manifest.positions(), centres, val.zone_radius)
+        radius = share_limited_radius(manifest.positions(), centres, val.zone_radius, val.max_share)
+        inside = zone_mask(manifest.positions(), centres, radius)
+        total = len(manifest)
         validation, manifest = manifest.select(inside), manifest.select(~inside)
         sequences = validation.num_sequences()
         if sequences < 2:
             raise ConfigError(
-                f"validation: the {len(centres)} zone(s) of {val.zone_radius} m hold scans of "
-                f"{sequences} sequence(s); validation needs two (other runs or campaigns), "
+                f"validation: the {len(centres)} zone(s) of {radius:.3g} m (at most "
+                f"{val.max_share:.0%} of the scans) hold scans of {sequences} sequence(s); "
+                f"validation needs two (other runs or campaigns), raise validation.max_share "
                 f"or set validation.enabled=false"
             )
+        validation_radius = radius
         notes.append(
-            f"validation: {len(validation)} scans in {len(centres)} zone(s) of "
-            f"{val.zone_radius:g} m, {sequences} sequences"
+            f"validation: {len(validation)} scans ({len(validation) / total:.1%} of "
+            f"{total}) in {len(centres)} zone(s) of {radius:.3g} m, {sequences} sequences"
         )
     if not len(manifest):
         raise ConfigError("no training scans left outside the validation zones")
     pairs = training_pairs(manifest, config.data.positive_radius, config.data.negative_radius)
     with_positive = sum(1 for p in pairs.positives if len(p))
     notes.append(f"training: {len(manifest)} scans, {with_positive} with a positive")
-    return TrainingData(manifest, pairs, validation, centres, notes)
+    return TrainingData(manifest, pairs, validation, centres, validation_radius, notes)
 
 
 def cache_root(config: TrainingRunConfig) -> Path | None:

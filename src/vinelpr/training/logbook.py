@@ -1,6 +1,7 @@
-"""Per-epoch metrics: ``metrics.csv`` and ``metrics.json`` in the run folder (rewritten
-atomically from the whole history after every epoch, so a resumed run stays
-consistent), and TensorBoard scalars when ``tensorboard`` is installed."""
+"""Per-epoch metrics: ``metrics.csv``, ``metrics.json`` and the learning curves
+``learning_curves.png`` (loss and validation Recall@1 per epoch) in the run folder,
+rewritten atomically from the whole history after every epoch, so a resumed run stays
+consistent; TensorBoard scalars when ``tensorboard`` is installed."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_bytes, atomic_write_text
 
-__all__ = ["MetricsLog"]
+__all__ = ["CURVES_FILE", "MetricsLog", "plot_learning_curves"]
+
+CURVES_FILE = "learning_curves.png"
 
 
 def _clean(value: Any) -> Any:
@@ -56,6 +59,7 @@ class MetricsLog:
             writer.writerow({k: "" if row.get(k) is None else row.get(k) for k in columns})
         atomic_write_text(self.run_dir / "metrics.csv", buffer.getvalue())
         atomic_write_text(self.run_dir / "metrics.json", json.dumps(rows, indent=1) + "\n")
+        plot_learning_curves(rows, self.run_dir / CURVES_FILE)
         if self._writer is not None and rows:
             last = rows[-1]
             step = int(last.get("epoch", len(rows)))
@@ -68,3 +72,42 @@ class MetricsLog:
         """Close the TensorBoard writer."""
         if self._writer is not None:
             self._writer.close()
+
+
+def plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path | None:
+    """Training loss and validation Recall@1 / Recall@1% per epoch as a PNG (written
+    atomically); None when matplotlib is missing or there is nothing to plot."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from matplotlib.figure import Figure
+    except ImportError:  # optional at run time
+        return None
+
+    def series(key: str) -> tuple[list[float], list[float]]:
+        points = [(row.get("epoch"), row.get(key)) for row in rows]
+        kept = [(float(e), float(v)) for e, v in points if e is not None and v is not None]
+        return [e for e, _ in kept], [v for _, v in kept]
+
+    epochs, loss = series("loss")
+    if not epochs and not series("val_recall_at_1")[0]:
+        return None
+    figure = Figure(figsize=(7.0, 3.2))
+    left, right = figure.subplots(1, 2)
+    left.plot(epochs, loss, marker="o", color="tab:blue")
+    left.set(xlabel="epoch", ylabel="training loss", title="loss")
+    for key, label in (("val_recall_at_1", "R@1"), ("val_recall_at_1pct", "R@1%")):
+        x, y = series(key)
+        if x:
+            right.plot(x, y, marker="o", label=label)
+    right.set(xlabel="epoch", ylabel="validation recall (%)", title="held-out zones")
+    if right.get_legend_handles_labels()[0]:
+        right.legend()
+    for axis in (left, right):
+        axis.grid(alpha=0.3)
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png", dpi=90)
+
+    return atomic_write_bytes(Path(path), buffer.getvalue())

@@ -273,6 +273,7 @@ def _train(
         "config": config_to_dict(config),
         "input_config": input_config.model_dump(mode="json"),
         "descriptor": descriptor_spec(config.loss).to_dict(),
+        "validation_zones": data.validation_zones(),
         "sensor": config.selection.sensor,
     }
     try:
