@@ -50,7 +50,7 @@ def _pipeline(data: Path, runs: Path, name: str) -> dict[str, object]:
     args += ["--set", f"train.cache_dir={runs / name / 'cache'}"]
     _invoke(*args)
     run = runs / name
-    _invoke("rerank", "train", run, "--epochs", "3", "--device", "cpu")
+    _invoke("rerank", "train", run, "--steps", "30", "--device", "cpu")
     head = run / "rerank_q_d.pt"
     _invoke("evaluate", run, "--rerank", head)
     metrics = json.loads((run / "metrics.json").read_text())

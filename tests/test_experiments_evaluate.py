@@ -79,7 +79,7 @@ def test_evaluate_rerank_and_evaluate_again(trained_run: Path, tmp_path: Path) -
 
     head = tmp_path / "head.pt"
     trained = runner.invoke(
-        main, ["rerank", "train", str(trained_run), "--epochs", "2", "--out", str(head)]
+        main, ["rerank", "train", str(trained_run), "--steps", "30", "--out", str(head)]
     )
     assert trained.exit_code == 0, trained.output
     assert head.is_file() and head.with_suffix(".json").is_file()
@@ -148,14 +148,17 @@ def test_a_single_run_selection_mines_its_head_on_every_stage(
     assert len(evaluation.training_scans(config, manifest).unique("campaign")) == 1
     said: list[str] = []
     head = evaluation.train_run_rerank_head(
-        trained_run, data_root=data, epochs=1, out=tmp_path / "head.pt", echo=said.append
+        trained_run, data_root=data, steps=5, out=tmp_path / "head.pt", echo=said.append
     )
     report = json.loads(head.with_suffix(".json").read_text())
-    assert report["mined_on"].startswith("the training runs of every stage")
     assert any("mining on the training runs of every stage" in line for line in said)
-    assert report["class_balance"]["queries"] == len(
-        evaluation.training_scans(config, manifest, every_stage=True)
+    # each campaign holds one training run, so the other campaign joins the database
+    assert report["across_campaigns"] is True
+    wider = evaluation.training_scans(config, manifest, every_stage=True)
+    queries = report["class_balance"]["queries"] + (report["validation_balance"] or {}).get(
+        "queries", 0
     )
+    assert queries == len(wider)
 
 
 def test_bad_run_paths_are_clear_errors(tmp_path: Path) -> None:

@@ -88,7 +88,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     assert code == 0, output
     run = runs / "fused"
     head = base / "head.pt"
-    code, output = _cli("rerank", "train", run, "--epochs", "2", "--out", head)
+    code, output = _cli("rerank", "train", run, "--steps", "30", "--out", head)
     assert code == 0, output
     bundle = base / "site.vlmap"
     code, output = _cli(
@@ -161,7 +161,7 @@ def test_every_writer_takes_the_lock(setup: dict[str, Path], tmp_path: Path, liv
     run, data, bundle = setup["run"], setup["data"], setup["bundle"]
     before = _files(run)
     head, bundle_out = tmp_path / "h.pt", tmp_path / "m.vlmap"
-    rerank = ["rerank", "train", run, "--epochs", "1", "--out", head]
+    rerank = ["rerank", "train", run, "--steps", "10", "--out", head]
     build = ["map", "build", "--model", run, "--data", data, "--out", bundle_out]
     extend = ["map", "extend", bundle, "--data", data, "--runs", "run2"]
     cache = tmp_path / "cache"

@@ -58,7 +58,7 @@ def setup(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     assert trained.exit_code == 0, trained.output
     run = base / "runs" / "minkunext_vine_demo"
     head = base / "head.pt"
-    result = runner.invoke(main, ["rerank", "train", str(run), "--epochs", "3", "--out", str(head)])
+    result = runner.invoke(main, ["rerank", "train", str(run), "--steps", "30", "--out", str(head)])
     assert result.exit_code == 0, result.output
     bundle = base / "site.vlmap"
     built = runner.invoke(

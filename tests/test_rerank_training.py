@@ -20,7 +20,7 @@ from vinelpr.rerank import (
 from vinelpr.retrieval import DescriptorSet, RetrievalError, evaluate_protocol, scan_keys
 from vinelpr.retrieval.synthetic import place_descriptors
 
-FAST = RerankTrainConfig(epochs=25, batch_size=1024, progress=False)
+FAST = RerankTrainConfig(steps=400, batch_size=256, eval_every=50, progress=False)
 
 
 @pytest.fixture(autouse=True)
@@ -45,12 +45,20 @@ def lane_set(offsets, noise=0.1, noise_seed=1, length=80, dim=16) -> DescriptorS
     return DescriptorSet.from_arrays(desc, xy, runs=runs)
 
 
-def reference_pairs(train: DescriptorSet, k: int, near: float, far: float) -> set[tuple]:
-    """Dense brute force: top-k of every row among the other runs, labelled by the radii."""
+def reference_pairs(
+    train: DescriptorSet, k: int, near: float, far: float | None, same_campaign: bool = True
+) -> set[tuple]:
+    """Dense brute force: top-k of every row among the other runs (of its campaign),
+    labelled 1 within ``near``, 0 beyond (``far``: skip the band between)."""
     out = set()
+    far = near if far is None else far
     d2 = ((train.descriptors[:, None].astype(float) - train.descriptors[None]) ** 2).sum(-1)
+    campaign = np.array([r.rpartition("/")[0] for r in train.runs])
     for i in range(len(train)):
-        others = np.flatnonzero(train.runs != train.runs[i])
+        allowed = train.runs != train.runs[i]
+        if same_campaign:
+            allowed &= campaign == campaign[i]
+        others = np.flatnonzero(allowed)
         order = others[np.lexsort((others, d2[i, others]))][:k]
         for rank, j in enumerate(order):
             metres = float(np.linalg.norm(train.positions[i] - train.positions[j]))
@@ -59,10 +67,8 @@ def reference_pairs(train: DescriptorSet, k: int, near: float, far: float) -> se
     return out
 
 
-def test_mining_matches_brute_force_and_never_uses_the_own_run():
-    train = lane_set([0.0, 0.6, -0.5], noise=0.3, length=60)
-    pairs = mine_candidates(train, k=10)
-    got = set(
+def _tuples(pairs) -> set[tuple]:
+    return set(
         zip(
             pairs.query.tolist(),
             pairs.candidate.tolist(),
@@ -71,23 +77,75 @@ def test_mining_matches_brute_force_and_never_uses_the_own_run():
             strict=True,
         )
     )
-    assert got == reference_pairs(train, 10, 5.0, 13.0)
+
+
+def test_mining_matches_brute_force_and_labels_every_far_candidate_negative():
+    train = lane_set([0.0, 0.6, -0.5], noise=0.3, length=60)
+    pairs = mine_candidates(train, k=10)
+    assert _tuples(pairs) == reference_pairs(train, 10, 5.0, None)
     assert not np.any(train.runs[pairs.query] == train.runs[pairs.candidate])
     metres = np.linalg.norm(train.positions[pairs.query] - train.positions[pairs.candidate], axis=1)
     np.testing.assert_allclose(pairs.metres, metres)
     assert np.all((pairs.label == 1) == (metres <= 5.0))
-    assert not np.any((metres > 5.0) & (metres <= 13.0))
-    assert len(pairs) + pairs.num_skipped == 3 * 60 * 10
+    # the 5-13 m band is labelled (negative), not skipped: it is a third of a test top-K
+    assert np.any((metres > 5.0) & (metres <= 13.0))
+    assert len(pairs) == 3 * 60 * 10 and pairs.num_skipped == 0
+    expected = np.linalg.norm(
+        train.descriptors[pairs.query].astype(float) - train.descriptors[pairs.candidate], axis=1
+    )
+    np.testing.assert_allclose(pairs.distance, expected, rtol=1e-6)
     balance = pairs.class_balance()
     assert balance["positives"] + balance["negatives"] == len(pairs) > 0
     assert balance["positives"] > 0 and balance["negatives"] > 0
+
+
+def test_mining_skip_band_is_an_option():
+    train = lane_set([0.0, 0.6, -0.5], noise=0.3, length=60)
+    pairs = mine_candidates(train, k=10, negative_radius=13.0)
+    assert _tuples(pairs) == reference_pairs(train, 10, 5.0, 13.0)
+    metres = pairs.metres
+    assert not np.any((metres > 5.0) & (metres <= 13.0))
+    assert len(pairs) + pairs.num_skipped == 3 * 60 * 10 and pairs.num_skipped > 0
+
+
+def campaign_set() -> DescriptorSet:
+    """Two campaigns (two runs each) on the same lane: an ideal cross-campaign confuser."""
+    base = lane_set([0.0, 0.6, -0.5, 0.3], noise=0.3, length=30)
+    runs = np.array(
+        ["tv/site/02/run1"] * 30
+        + ["tv/site/02/run3"] * 30
+        + ["tv/site/05/run1"] * 30
+        + ["tv/site/05/run3"] * 30
+    )
+    return DescriptorSet.from_arrays(base.descriptors, base.positions, runs=runs)
+
+
+def test_mining_stays_within_the_campaign_unless_asked():
+    train = campaign_set()
+    campaign = np.array([r.rpartition("/")[0] for r in train.runs])
+    pairs = mine_candidates(train, k=6)
+    assert _tuples(pairs) == reference_pairs(train, 6, 5.0, None)
+    assert np.all(campaign[pairs.query] == campaign[pairs.candidate])
+    wide = mine_candidates(train, k=6, across_campaigns=True)
+    assert _tuples(wide) == reference_pairs(train, 6, 5.0, None, same_campaign=False)
+    assert np.any(campaign[wide.query] != campaign[wide.candidate])
+
+
+def test_mining_against_a_separate_database():
+    train = campaign_set()
+    queries = train.select(np.arange(0, 120, 2))
+    pairs = mine_candidates(queries, train, k=5)
+    assert pairs.query.max() < len(queries) and pairs.candidate.max() < len(train)
+    assert np.all(queries.runs[pairs.query] != train.runs[pairs.candidate])
+    assert pairs.query_descriptors is queries.descriptors
+    assert pairs.database_descriptors is train.descriptors
 
 
 def test_mining_radii_and_run_checks():
     train = lane_set([0.0, 0.5], noise=0.3, length=40)
     wide = mine_candidates(train, k=8, positive_radius=2.0, negative_radius=3.0)
     assert got_labels_follow(wide, train, 2.0, 3.0)
-    with pytest.raises(RetrievalError, match="at least two runs"):
+    with pytest.raises(RetrievalError, match="own run"):
         mine_candidates(train.select(train.runs == "run1"))
     with pytest.raises(RetrievalError, match="positive_radius"):
         mine_candidates(train, positive_radius=6.0, negative_radius=5.0)
@@ -104,13 +162,14 @@ def got_labels_follow(pairs, train, near, far) -> bool:
 def test_head_learns_a_separable_problem(inputs):
     train = lane_set([0.0, 0.5, -0.5], noise_seed=1)
     held_out = lane_set([0.2, -0.3], noise_seed=2)
-    head, report = train_head(mine_candidates(train, k=40), train, inputs=inputs, config=FAST)
+    head, report = train_head(mine_candidates(train, k=40), inputs=inputs, config=FAST)
     test_pairs = mine_candidates(held_out, k=40)
     with torch.no_grad():
         desc = torch.from_numpy(held_out.descriptors)
         logits = head(desc[test_pairs.query], desc[test_pairs.candidate]).numpy()
     assert roc_auc(logits, test_pairs.label) > 0.95
-    assert len(report.losses) == 25 and report.losses[-1] < report.losses[0]
+    assert report.steps == list(range(50, 401, 50)) and report.steps_run == 400
+    assert len(report.losses) == 8 and report.losses[-1] < report.losses[0]
     assert report.class_balance["positives"] > 0 and report.train_auc > 0.95
     assert head.training_info["class_balance"] == report.class_balance
 
@@ -118,14 +177,14 @@ def test_head_learns_a_separable_problem(inputs):
 def test_training_is_seeded_and_leaves_the_global_rng_alone():
     train = lane_set([0.0, 0.5], length=40)
     pairs = mine_candidates(train, k=10)
-    config = RerankTrainConfig(epochs=2, batch_size=64, seed=7, progress=False)
+    config = RerankTrainConfig(steps=20, batch_size=64, seed=7, progress=False)
     torch.manual_seed(123)
     before = torch.rand(1)
     torch.manual_seed(123)
-    first, _ = train_head(pairs, train, config=config)
+    first, _ = train_head(pairs, config=config)
     assert torch.rand(1) == before
-    second, _ = train_head(pairs, train, config=config)
-    other, _ = train_head(pairs, train, config=replace(config, seed=8))
+    second, _ = train_head(pairs, config=config)
+    other, _ = train_head(pairs, config=replace(config, seed=8))
     for a, b in zip(first.parameters(), second.parameters(), strict=True):
         torch.testing.assert_close(a, b)
     pairs_of = zip(first.parameters(), other.parameters(), strict=True)
@@ -135,11 +194,11 @@ def test_training_is_seeded_and_leaves_the_global_rng_alone():
 def test_balanced_loss_weights_positives():
     train = lane_set([0.0, 0.5], length=40)
     pairs = mine_candidates(train, k=10)
-    config = RerankTrainConfig(epochs=1, balance=True, progress=False)
-    _, report = train_head(pairs, train, config=config)
+    config = RerankTrainConfig(steps=1, balance=True, progress=False)
+    _, report = train_head(pairs, config=config)
     assert report.pos_weight == pytest.approx(pairs.negatives / pairs.positives)
     with pytest.raises(RetrievalError, match="both classes"):
-        train_head(mine_candidates(train, k=10, negative_radius=1e6), train, config=config)
+        train_head(mine_candidates(train, k=10, negative_radius=1e6), config=config)
 
 
 def lane_manifest() -> Manifest:
@@ -169,7 +228,7 @@ def test_train_from_manifest_then_evaluate():
     local = manifest.positions() - manifest.positions().min(axis=0)
     descriptors = place_descriptors(local, dim=16, length_scale=6.0, noise=0.15)
     train = tempo_vine_train(manifest)
-    head, report = train_rerank_head(manifest, descriptors, train, k=25, config=FAST)
+    head, report = train_rerank_head(manifest, descriptors, train, train, k=25, config=FAST)
     assert report.class_balance["queries"] == len(train) == 140
     np.testing.assert_array_equal(head.training_query_keys, np.unique(scan_keys(train)))
     result = evaluate_protocol(

@@ -22,7 +22,7 @@ scales:
     simulate_blt: {preset: blt}
     train: []
     methods: {}
-    rerank: {epochs: 25, k: 25, batch_size: 1024}
+    rerank: {steps: 10000, k: 25, batch_size: 1024}
     latency_scans: 32
   demo:
     simulate: {preset: demo}
@@ -33,7 +33,7 @@ scales:
       - train.batch_size_limit=64
       - train.chunk_size=16
       - train.milestones=[5]
-      - validation.zones=1
+      - validation.zones=2
       - validation.zone_radius=10.0
     methods:
       minkunext_vine:
@@ -44,7 +44,7 @@ scales:
       minkloc3dv2: []
       pointnetvlad:
         - "model.options={num_points: 1024, feature_size: 256, num_clusters: 16, descriptor_dim: 128}"
-    rerank: {epochs: 25, k: 25, batch_size: 1024}
+    rerank: {steps: 3000, k: 25, batch_size: 1024}
     latency_scans: 16
   tiny:
     simulate:
@@ -72,5 +72,5 @@ scales:
         - "model.options={planes: [16, 32, 16, 8], descriptor_dim: 32}"
       pointnetvlad:
         - "model.options={num_points: 256, feature_size: 64, num_clusters: 4, descriptor_dim: 32}"
-    rerank: {epochs: 2, k: 10, batch_size: 256}
+    rerank: {steps: 40, k: 10, batch_size: 256}
     latency_scans: 2

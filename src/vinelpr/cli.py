@@ -164,6 +164,12 @@ def dataset_summary(path: Path, layout: str, resample: float) -> None:
     default=None,
     help="Scan files: compact .npz (the presets' default) or the export layouts' CSV text.",
 )
+@click.option(
+    "--report",
+    is_flag=True,
+    help="Then print the realism figures (points per frame, Scan Context place aliasing) "
+    "and write them to <out>/realism.json.",
+)
 @_friendly_errors
 def simulate(
     preset: str,
@@ -174,6 +180,7 @@ def simulate(
     workers: int,
     preview: bool,
     scan_format: str | None,
+    report: bool,
 ) -> None:
     """Simulate a vineyard dataset in the TEMPO-VINE (or BLT) export layout."""
     from vinelpr.sim import simulate as run_simulation
@@ -189,6 +196,10 @@ def simulate(
         scan_format=scan_format,
     )
     click.echo(str(result))
+    if report:
+        from vinelpr.experiments.realism import write_realism
+
+        click.echo(write_realism(result.root, echo=click.echo))
 
 
 @main.command("import-bag")
@@ -532,9 +543,36 @@ def rerank() -> None:
     help="Head inputs: q,d plus optionally q*d and/or q-d.",
 )
 @click.option("--k", type=int, default=25, show_default=True, help="Candidates per query.")
-@click.option("--epochs", type=int, default=25, show_default=True)
+@click.option(
+    "--steps",
+    type=int,
+    default=3000,
+    show_default=True,
+    help="Adam steps at most (early stop on the validation queries' loss).",
+)
 @click.option("--batch-size", type=int, default=1024, show_default=True)
 @click.option("--lr", type=float, default=1e-3, show_default=True)
+@click.option(
+    "--mining",
+    type=click.Choice(["held_out", "train"]),
+    default="held_out",
+    show_default=True,
+    help="Query source: scans of the backbone's validation zones (never trained on) or "
+    "its training scans.",
+)
+@click.option(
+    "--skip-band",
+    "negative_radius",
+    type=float,
+    default=None,
+    help="Skip candidates between 5 m and this many metres (default: every candidate "
+    "beyond 5 m is a negative, as in the paper).",
+)
+@click.option(
+    "--across-campaigns",
+    is_flag=True,
+    help="Let other campaigns' runs join each query's database (default: its own campaign).",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None)
 @device_option
@@ -546,15 +584,22 @@ def rerank_train(
     sensor: str | None,
     inputs: str,
     k: int,
-    epochs: int,
+    steps: int,
     batch_size: int,
     lr: float,
+    mining: str,
+    negative_radius: float | None,
+    across_campaigns: bool,
     seed: int,
     out: Path | None,
     device: str,
     force: bool,
 ) -> None:
-    """Train a re-ranking head on the run's training scans and save it beside the run."""
+    """Train a re-ranking head on the run's training runs and save it beside the run.
+
+    Queries come from the backbone's held-out validation zones (--mining), each searched
+    against the other runs of its campaign; training stops early on the validation
+    queries, which also choose how the head's score blends with the retrieval distance."""
     from vinelpr.experiments.evaluate import train_run_rerank_head
 
     train_run_rerank_head(
@@ -563,9 +608,12 @@ def rerank_train(
         sensor=sensor,
         inputs=_split_list(inputs) or ["q", "d"],
         k=k,
-        epochs=epochs,
+        steps=steps,
         batch_size=batch_size,
         lr=lr,
+        mining=mining,
+        negative_radius=negative_radius,
+        across_campaigns=across_campaigns,
         seed=seed,
         out=out,
         device=device,

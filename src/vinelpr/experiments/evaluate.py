@@ -47,6 +47,8 @@ class LoadedRun:
     checkpoint: Path
     config: object  # vinelpr.training.TrainingRunConfig
     describer: object  # vinelpr.models.ModelDescriber
+    #: the backbone's held-out validation zones ({"centres", "radius"}), None if unknown
+    validation_zones: dict | None = None
 
 
 def load_run(
@@ -91,7 +93,10 @@ def load_run(
     if descriptor_dim is not None:
         spec = DescriptorSpec(spec.normalize, int(descriptor_dim))
     describer = ModelDescriber(model, input_config, device=device, descriptor=spec)
-    return LoadedRun(run_dir, checkpoint, config, describer)
+    zones = extra.get("validation_zones")
+    return LoadedRun(
+        run_dir, checkpoint, config, describer, zones if isinstance(zones, dict) else None
+    )
 
 
 def load_scans(config: object, data_root: Path | None = None, sensor: str | None = None):
@@ -310,29 +315,44 @@ def train_run_rerank_head(
     sensor: str | None = None,
     inputs: Sequence[str] = ("q", "d"),
     k: int = 25,
-    epochs: int = 25,
+    steps: int = 3000,
     batch_size: int = 1024,
     lr: float = 1e-3,
+    mining: str = "held_out",
+    negative_radius: float | None = None,
+    across_campaigns: bool = False,
     seed: int = 0,
     out: Path | None = None,
     device: str = "cpu",
     echo: Echo = print,
     force: bool = False,
 ) -> Path:
-    """Mine candidates among the run's training scans, train a head, save it beside the run
-    (the run folder and the head file are locked meanwhile; ``force`` breaks stale locks)."""
+    """Mine candidates among the run's training-run scans, train a head, save it beside the
+    run (the run folder and the head file are locked meanwhile; ``force`` breaks stale
+    locks). ``mining``: the query source (:mod:`vinelpr.rerank.queries`);
+    ``negative_radius``: skip candidates between 5 m and it (default: all negative)."""
+    from vinelpr.rerank import RerankTrainConfig
+
     loaded = load_run(run_or_checkpoint, device)
     name = "rerank_" + "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
     target = out or loaded.run_dir / f"{name}.pt"
     if out is not None:
         check_writable(target, "re-ranking head")
+    config = RerankTrainConfig(
+        steps=steps, batch_size=batch_size, lr=lr, seed=seed, device=device, progress=False
+    )
+    settings = {
+        "inputs": tuple(inputs),
+        "k": k,
+        "mining": mining,
+        "negative_radius": negative_radius,
+        "across_campaigns": across_campaigns,
+    }
     with held(
         lock_folder(loaded.run_dir, "run", force=force),
         lock_file(target, "re-ranking head", force=force),
     ):
-        return _train_head(
-            loaded, target, data_root, sensor, inputs, k, epochs, batch_size, lr, seed, device, echo
-        )
+        return _train_head(loaded, target, data_root, sensor, settings, config, echo)
 
 
 def _train_head(
@@ -340,47 +360,76 @@ def _train_head(
     target: Path,
     data_root: Path | None,
     sensor: str | None,
-    inputs: Sequence[str],
-    k: int,
-    epochs: int,
-    batch_size: int,
-    lr: float,
-    seed: int,
-    device: str,
+    settings: dict,
+    config: object,
     echo: Echo,
 ) -> Path:
-    from vinelpr.rerank import RerankTrainConfig, save_head, train_rerank_head
-    from vinelpr.retrieval.sets import manifest_rows
+    from vinelpr.rerank import save_head, train_rerank_head
+    from vinelpr.rerank.queries import head_queries
+    from vinelpr.retrieval.errors import RetrievalError
 
     manifest = load_scans(loaded.config, data_root, sensor)
     train = training_scans(loaded.config, manifest)
     if not len(train):
         raise ConfigError("no training scans of the run to mine re-ranking candidates from")
-    scope = "the run's training scans"
     if train.num_sequences() < 2:
         # a query never mines its own run: one training run (a stage with run1 only)
         # borrows the training runs of the other stages, never a test run
         wider = training_scans(loaded.config, manifest, every_stage=True)
         if wider.num_sequences() >= 2:
             train = wider
-            scope = "the training runs of every stage (the run's own selection holds one run)"
-            echo(f"mining on {scope}")
+            echo("mining on the training runs of every stage (the run's own selection holds one)")
+    mining = settings["mining"]
+    if mining == "held_out" and loaded.validation_zones is None:
+        echo(
+            "mining: the backbone trained without validation zones, so no scan is held out; "
+            "mining its training scans instead"
+        )
+        mining = "train"
+    split = head_queries(train, loaded.validation_zones, mining)
+    echo(split.note)
     # the whole scan set is described once and shared with `evaluate` (same cache entry)
-    descriptors = describe_cached(loaded, manifest, echo)[manifest_rows(manifest, train)]
-    config = RerankTrainConfig(
-        epochs=epochs, batch_size=batch_size, lr=lr, seed=seed, device=device
-    )
-    head, report = train_rerank_head(
-        train,
-        descriptors,
-        inputs=tuple(inputs),
-        k=k,
+    descriptors = describe_cached(loaded, manifest, echo)
+    across = bool(settings["across_campaigns"])
+    arguments = dict(
+        inputs=settings["inputs"],
+        k=settings["k"],
         positive_radius=loaded.config.data.positive_radius,  # type: ignore[attr-defined]
-        negative_radius=loaded.config.data.negative_radius,  # type: ignore[attr-defined]
+        negative_radius=settings["negative_radius"],
         config=config,
     )
+    try:
+        head, report = train_rerank_head(
+            manifest,
+            descriptors,
+            split.train,
+            train,
+            split.validation,
+            across_campaigns=across,
+            **arguments,
+        )
+    except RetrievalError:
+        if across:
+            raise
+        # a campaign with one training run: its queries borrow the stage's other campaigns
+        echo("mining: a campaign holds one training run; other campaigns join the database")
+        across = True
+        head, report = train_rerank_head(
+            manifest,
+            descriptors,
+            split.train,
+            train,
+            split.validation,
+            across_campaigns=True,
+            **arguments,
+        )
     save_head(target, head)
-    summary = {**report.to_dict(), "mined_on": scope}
+    summary = {
+        **report.to_dict(),
+        "mining": mining,
+        "mined_on": split.note,
+        "across_campaigns": across,
+    }
     atomic_write_text(target.with_suffix(".json"), json.dumps(summary, indent=2) + "\n")
     echo(report.summary())
     echo(f"re-ranking head saved to {target}")

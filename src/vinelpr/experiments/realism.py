@@ -14,8 +14,10 @@ to:
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -30,6 +32,7 @@ __all__ = [
     "format_realism",
     "point_figures",
     "realism_report",
+    "write_realism",
 ]
 
 SPLIT_RANGE_M = 10.0
@@ -236,3 +239,21 @@ def format_realism(report: RealismReport) -> str:
             f"{a.recall_at_1pct:>8.1f}{a.negatives_closer_share:>8.1f}%"
         )
     return "\n".join(lines)
+
+
+def write_realism(
+    root: str | Path,
+    sensors: Sequence[str] | None = ("livox", "velodyne"),
+    echo: Progress | None = None,
+) -> str:
+    """Measure the realism figures of the dataset at ``root`` (TEMPO-VINE layout), write
+    ``<root>/realism.json`` atomically and return the tables as text."""
+    from vinelpr.datasets import load_dataset
+    from vinelpr.utils import atomic_write_text
+
+    manifest = load_dataset(Path(root), warn=False)
+    present = set(manifest.unique("sensor").tolist())
+    chosen = None if sensors is None else [s for s in sensors if s in present]
+    report = realism_report(manifest, chosen, progress=echo)
+    atomic_write_text(Path(root) / "realism.json", json.dumps(report.to_dict(), indent=1) + "\n")
+    return format_realism(report)

@@ -65,12 +65,16 @@ class SimulateSpec(StrictModel):
 
 
 class RerankSettings(StrictModel):
-    """How re-ranking heads are trained (METHOD.md section 5)."""
+    """How re-ranking heads are trained (METHOD.md section 5; see
+    :func:`vinelpr.experiments.evaluate.train_run_rerank_head`)."""
 
-    epochs: int = Field(25, ge=1)
+    steps: int = Field(3000, ge=1)
     k: int = Field(25, ge=1)
     batch_size: int = Field(1024, ge=1)
     lr: float = Field(1e-3, gt=0.0)
+    mining: Literal["held_out", "train"] = "held_out"
+    negative_radius: float | None = Field(None, gt=0.0)
+    across_campaigns: bool = False
 
 
 class ScaleSpec(StrictModel):

@@ -6,7 +6,8 @@ Typical use::
     from vinelpr.rerank import load_head, save_head, train_rerank_head
     from vinelpr.retrieval import evaluate_protocol
 
-    head, report = train_rerank_head(manifest, descriptors, tempo_vine_train(manifest))
+    train = tempo_vine_train(manifest)  # queries and database: the training runs
+    head, report = train_rerank_head(manifest, descriptors, train, train)
     save_head("runs/x/rerank.pt", head)
     result = evaluate_protocol(manifest, descriptors, tempo_vine_test_pairs(manifest),
                                rerank_head=load_head("runs/x/rerank.pt"))
@@ -14,6 +15,7 @@ Typical use::
 
 from __future__ import annotations
 
+from vinelpr.rerank.blend import blend_recall_at_1, blended_scores, choose_blend
 from vinelpr.rerank.checkpoint import (
     HEAD_FORMAT,
     HEAD_FORMAT_VERSION,
@@ -29,13 +31,7 @@ from vinelpr.rerank.head import (
     canonical_inputs,
 )
 from vinelpr.rerank.metrics import roc_auc
-from vinelpr.rerank.mining import (
-    DEFAULT_K,
-    NEGATIVE_RADIUS,
-    POSITIVE_RADIUS,
-    CandidatePairs,
-    mine_candidates,
-)
+from vinelpr.rerank.mining import DEFAULT_K, POSITIVE_RADIUS, CandidatePairs, mine_candidates
 from vinelpr.rerank.train import (
     RerankTrainConfig,
     RerankTrainReport,
@@ -50,7 +46,6 @@ __all__ = [
     "HEAD_FORMAT",
     "HEAD_FORMAT_VERSION",
     "INPUT_NAMES",
-    "NEGATIVE_RADIUS",
     "POSITIVE_RADIUS",
     "CandidatePairs",
     "HeadComplexity",
@@ -58,7 +53,10 @@ __all__ = [
     "RerankHead",
     "RerankTrainConfig",
     "RerankTrainReport",
+    "blend_recall_at_1",
+    "blended_scores",
     "canonical_inputs",
+    "choose_blend",
     "load_head",
     "mine_candidates",
     "reorder_top_k",

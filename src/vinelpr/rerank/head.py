@@ -3,6 +3,11 @@
 An MLP scores a (query, candidate) descriptor pair: the input is the concatenation of
 ``q`` and ``d`` and optionally ``q*d`` and ``q-d``; Linear(in, 256), ReLU, Linear(256, 64),
 ReLU, Linear(64, 1) gives a logit (probability = sigmoid).
+
+``blend_weight`` (chosen on validation queries when the head is trained, see
+:mod:`vinelpr.rerank.blend`) mixes the retrieval distance into the candidates' order:
+:meth:`RerankHead.score_candidates` returns ``sigmoid(logit - blend_weight * (distance -
+nearest distance))``; 0 gives the paper's order by the head's probability alone.
 """
 
 from __future__ import annotations
@@ -62,8 +67,12 @@ class RerankHead(nn.Module):
         descriptor_dim: int = 192,
         inputs: Sequence[str] = ("q", "d"),
         hidden: Sequence[int] = DEFAULT_HIDDEN,
+        blend_weight: float = 0.0,
     ) -> None:
         super().__init__()
+        if not (np.isfinite(blend_weight) and blend_weight >= 0):
+            raise RetrievalError(f"blend_weight must be finite and >= 0, got {blend_weight}")
+        self.blend_weight = float(blend_weight)
         if int(descriptor_dim) < 1:
             raise RetrievalError(f"descriptor_dim must be >= 1, got {descriptor_dim}")
         widths = [int(w) for w in hidden]
@@ -108,7 +117,22 @@ class RerankHead(nn.Module):
         return self.mlp(self.features(q, d)).squeeze(-1)
 
     def score_candidates(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-        """Probabilities (Q, K) for queries (Q, D) and their candidates (Q, K, D)."""
+        """Scores (Q, K) in (0, 1) for queries (Q, D) and their candidates (Q, K, D): the
+        head's probabilities, blended with the descriptor distance when ``blend_weight``
+        is set (the retrieval-nearest candidate keeps its probability)."""
+        logits = self.candidate_logits(queries, candidates)
+        if self.blend_weight > 0:
+            from vinelpr.rerank.blend import blended_scores
+
+            distances = np.linalg.norm(
+                np.asarray(candidates, np.float64) - np.asarray(queries, np.float64)[:, None, :],
+                axis=-1,
+            )
+            logits = blended_scores(logits, distances, self.blend_weight)
+        return 1.0 / (1.0 + np.exp(-np.clip(logits, -700.0, 700.0)))
+
+    def candidate_logits(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """Logits (Q, K) float64 for queries (Q, D) and their candidates (Q, K, D)."""
         q = np.asarray(queries, dtype=np.float32)
         c = np.asarray(candidates, dtype=np.float32)
         if q.ndim != 2 or c.ndim != 3 or c.shape[0] != q.shape[0] or c.shape[2] != q.shape[1]:
@@ -124,10 +148,9 @@ class RerankHead(nn.Module):
                 qt = torch.from_numpy(q).to(parameter.device)
                 ct = torch.from_numpy(c).to(parameter.device)
                 logits = self(qt[:, None, :].expand_as(ct), ct)
-                probs = torch.sigmoid(logits)
         finally:
             self.train(was_training)
-        return probs.float().cpu().numpy()
+        return logits.double().cpu().numpy()
 
     def complexity(self) -> HeadComplexity:
         """Parameters and per-pair FLOPs / MACs (see :class:`HeadComplexity`)."""
@@ -141,16 +164,20 @@ class RerankHead(nn.Module):
             "descriptor_dim": self.descriptor_dim,
             "inputs": list(self.inputs),
             "hidden": list(self.hidden),
+            "blend_weight": self.blend_weight,
         }
 
     @classmethod
     def from_config(cls, config: dict[str, Any]) -> RerankHead:
         """A new (untrained) head from :meth:`config_dict` output."""
-        allowed = {"descriptor_dim", "inputs", "hidden"}
+        allowed = {"descriptor_dim", "inputs", "hidden", "blend_weight"}
         unknown = sorted(set(config) - allowed)
         if unknown:
             raise RetrievalError(f"unknown re-ranking head config keys {unknown}")
         return cls(**config)
 
     def extra_repr(self) -> str:
-        return f"descriptor_dim={self.descriptor_dim}, inputs={list(self.inputs)}"
+        return (
+            f"descriptor_dim={self.descriptor_dim}, inputs={list(self.inputs)}, "
+            f"blend_weight={self.blend_weight:g}"
+        )

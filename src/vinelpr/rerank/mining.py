@@ -1,9 +1,11 @@
 """Training candidates for the re-ranking head, mined with the frozen backbone.
 
-Every training query retrieves its top-K from the training database made of the *other*
-runs (never its own run, which would hand it trivially near scans of the same drive).
-A candidate is labelled 1 within ``positive_radius`` metres, 0 beyond
-``negative_radius``; candidates in between are skipped.
+Mining mirrors the test: every query retrieves its top-K from a database made of the
+*other* runs of its own campaign (never its own run, which would hand it trivially
+near scans of the same drive; other campaigns join only with ``across_campaigns``).
+A candidate within ``positive_radius`` metres is labelled 1, every other one 0: the
+paper's negatives are all the false matches among the top K. ``negative_radius``
+(optional) skips the candidates between the two radii instead.
 """
 
 from __future__ import annotations
@@ -19,35 +21,40 @@ from vinelpr.retrieval.sets import DescriptorSet
 
 __all__ = [
     "DEFAULT_K",
-    "NEGATIVE_RADIUS",
     "POSITIVE_RADIUS",
     "CandidatePairs",
+    "campaign_of_runs",
     "mine_candidates",
 ]
 
 DEFAULT_K = 25
 POSITIVE_RADIUS = 5.0
-NEGATIVE_RADIUS = 13.0
 
 
 @dataclass(frozen=True)
 class CandidatePairs:
-    """Labelled (query, candidate) pairs; indices refer to the mined :class:`DescriptorSet`.
+    """Labelled (query, candidate) pairs.
 
-    ``rank`` is the candidate's 0-based place in the query's top-K, ``metres`` its GPS
-    distance to the query and ``label`` 1.0 (same place) or 0.0 (other place).
+    ``query`` indexes ``query_descriptors`` (the mined queries), ``candidate`` indexes
+    ``database_descriptors``; ``rank`` is the candidate's 0-based place in the query's
+    top-K, ``metres`` its GPS distance to the query, ``distance`` its descriptor
+    (Euclidean) distance and ``label`` 1.0 (same place) or 0.0 (other place). Pairs are
+    sorted by query, then rank.
     """
 
     query: np.ndarray
     candidate: np.ndarray
     rank: np.ndarray
     metres: np.ndarray
+    distance: np.ndarray
     label: np.ndarray
+    query_descriptors: np.ndarray
+    database_descriptors: np.ndarray
     num_queries: int
     num_skipped: int
     k: int
     positive_radius: float
-    negative_radius: float
+    negative_radius: float | None
     queries_with_positive: int
 
     def __len__(self) -> int:
@@ -78,59 +85,93 @@ class CandidatePairs:
         }
 
 
+def campaign_of_runs(runs: np.ndarray) -> np.ndarray:
+    """The campaign part of run identities ``dataset/site/campaign/run`` (the text before
+    the last ``/``; empty for identities without one)."""
+    text = np.asarray(runs, dtype=np.str_)
+    return np.array([value.rpartition("/")[0] for value in text.tolist()], dtype=np.str_)
+
+
 def mine_candidates(
-    train: DescriptorSet,
+    queries: DescriptorSet,
+    database: DescriptorSet | None = None,
     k: int = DEFAULT_K,
     positive_radius: float = POSITIVE_RADIUS,
-    negative_radius: float = NEGATIVE_RADIUS,
+    negative_radius: float | None = None,
     index: IndexConfig | str | None = None,
+    *,
+    across_campaigns: bool = False,
 ) -> CandidatePairs:
-    """Top-``k`` candidates of every row of ``train`` among the rows of other runs.
+    """Top-``k`` candidates of every row of ``queries`` among the rows of ``database``
+    (default: ``queries`` itself) that belong to another run of the same campaign.
 
-    ``train.runs`` identifies the run of each row (``DescriptorSet.from_manifest`` fills
-    it from dataset/site/campaign/run); at least two runs are needed.
+    ``queries.runs`` / ``database.runs`` identify each row's run (``DescriptorSet.
+    from_manifest`` fills them as dataset/site/campaign/run). ``across_campaigns``
+    lets the other campaigns' runs join the database.
     """
+    database = queries if database is None else database
     if int(k) < 1:
         raise RetrievalError(f"k must be >= 1, got {k}")
-    if not 0 <= positive_radius <= negative_radius:
+    if positive_radius < 0 or (negative_radius is not None and negative_radius < positive_radius):
         raise RetrievalError(
             f"need 0 <= positive_radius <= negative_radius, got {positive_radius}, "
             f"{negative_radius}"
         )
-    runs, run_of_row = np.unique(train.runs, return_inverse=True)
-    if len(runs) < 2:
+    if queries.dim != database.dim:
         raise RetrievalError(
-            f"mining needs training scans of at least two runs, got {runs.tolist()}: a query "
-            "never retrieves from its own run"
+            f"query descriptors are {queries.dim}-d but database descriptors {database.dim}-d"
         )
+    db_campaign = campaign_of_runs(database.runs)
+    runs, run_of_row = np.unique(queries.runs, return_inverse=True)
     parts_q, parts_c, parts_r = [], [], []
-    for run in range(len(runs)):
-        own = np.flatnonzero(run_of_row == run)
-        others = np.flatnonzero(run_of_row != run)
-        found = build_index(train.descriptors[others], index).search(train.descriptors[own], int(k))
-        valid = found.ids >= 0
-        rows, ranks = np.nonzero(valid)
+    for run_index, run in enumerate(runs.tolist()):
+        allowed = database.runs != run
+        if not across_campaigns:
+            allowed &= db_campaign == run.rpartition("/")[0]
+        allowed_rows = np.flatnonzero(allowed)
+        if len(allowed_rows) == 0:
+            continue
+        own = np.flatnonzero(run_of_row == run_index)
+        built = build_index(database.descriptors[allowed_rows], index)
+        found = built.search(queries.descriptors[own], min(int(k), len(allowed_rows)))
+        rows, ranks = np.nonzero(found.ids >= 0)
         parts_q.append(own[rows])
-        parts_c.append(others[found.ids[rows, ranks]])
+        parts_c.append(allowed_rows[found.ids[rows, ranks]])
         parts_r.append(ranks)
+    if not parts_q:
+        scope = "any other run" if across_campaigns else "another run of the same campaign"
+        raise RetrievalError(
+            f"no database scans of {scope} for the {len(queries)} mining queries "
+            f"(query runs {runs.tolist()}); a query never retrieves from its own run"
+            + ("" if across_campaigns else "; let other campaigns join (across_campaigns)")
+        )
     query = np.concatenate(parts_q).astype(np.int64)
     candidate = np.concatenate(parts_c).astype(np.int64)
     rank = np.concatenate(parts_r).astype(np.int64)
-    metres = np.linalg.norm(train.positions[query] - train.positions[candidate], axis=1)
+    metres = np.linalg.norm(queries.positions[query] - database.positions[candidate], axis=1)
+    distance = np.linalg.norm(
+        queries.descriptors[query].astype(np.float64)
+        - database.descriptors[candidate].astype(np.float64),
+        axis=1,
+    )
     positive = metres <= positive_radius
-    keep = positive | (metres > negative_radius)
-    with_positive = len(np.unique(query[positive]))
+    keep = np.ones(len(query), dtype=bool)
+    if negative_radius is not None:
+        keep = positive | (metres > negative_radius)
     order = np.lexsort((rank[keep], query[keep]))
     return CandidatePairs(
         query=query[keep][order],
         candidate=candidate[keep][order],
         rank=rank[keep][order],
         metres=metres[keep][order],
+        distance=distance[keep][order],
         label=positive[keep][order].astype(np.float32),
-        num_queries=len(train),
+        query_descriptors=queries.descriptors,
+        database_descriptors=database.descriptors,
+        num_queries=len(queries),
         num_skipped=int((~keep).sum()),
         k=int(k),
         positive_radius=float(positive_radius),
-        negative_radius=float(negative_radius),
-        queries_with_positive=int(with_positive),
+        negative_radius=None if negative_radius is None else float(negative_radius),
+        queries_with_positive=len(np.unique(query[positive])),
     )

@@ -1,7 +1,15 @@
-"""Training the re-ranking head on mined candidates (BCE, Adam; METHOD.md section 5)."""
+"""Training the re-ranking head on mined candidates (BCE, Adam; METHOD.md section 5).
+
+Training runs for a number of optimiser steps on batches drawn from the labelled pairs.
+With validation pairs (queries held out of the head's training), the validation loss is
+checked every ``eval_every`` steps, training stops after ``patience`` checks without
+improvement and the best weights are kept; the blend weight of
+:mod:`vinelpr.rerank.blend` is then chosen on the validation queries' Recall@1.
+"""
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -10,15 +18,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
+from vinelpr.rerank.blend import blend_recall_at_1, choose_blend
 from vinelpr.rerank.head import RerankHead
 from vinelpr.rerank.metrics import roc_auc
-from vinelpr.rerank.mining import (
-    DEFAULT_K,
-    NEGATIVE_RADIUS,
-    POSITIVE_RADIUS,
-    CandidatePairs,
-    mine_candidates,
-)
+from vinelpr.rerank.mining import DEFAULT_K, POSITIVE_RADIUS, CandidatePairs, mine_candidates
 from vinelpr.retrieval.errors import RetrievalError
 from vinelpr.retrieval.index import IndexConfig
 from vinelpr.retrieval.sets import DescriptorSet
@@ -31,57 +34,93 @@ __all__ = ["RerankTrainConfig", "RerankTrainReport", "train_head", "train_rerank
 
 @dataclass(frozen=True)
 class RerankTrainConfig:
-    """Optimisation settings; ``balance`` weights positives by negatives/positives."""
+    """Optimisation settings: ``steps`` Adam steps on batches of ``batch_size`` pairs,
+    validation every ``eval_every`` steps, early stop after ``patience`` checks without
+    a lower validation loss; ``balance`` weights positives by negatives/positives;
+    ``blend``: choose the blend weight on validation (else the head's order alone)."""
 
-    epochs: int = 25
+    steps: int = 3000
     batch_size: int = 1024
     lr: float = 1e-3
+    weight_decay: float = 1e-4
+    eval_every: int = 100
+    patience: int = 5
     seed: int = 0
     balance: bool = False
+    blend: bool = True
     device: str = "cpu"
     progress: bool = True
 
     def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1 or not 0 < self.lr <= 1:
+        if (
+            self.steps < 1
+            or self.batch_size < 1
+            or self.eval_every < 1
+            or self.patience < 1
+            or not 0 < self.lr <= 1
+            or not 0 <= self.weight_decay < 1
+        ):
             raise RetrievalError(
-                f"re-ranking training needs epochs >= 1, batch_size >= 1 and 0 < lr <= 1, got "
-                f"{self.epochs}, {self.batch_size}, {self.lr}"
+                "re-ranking training needs steps, batch_size, eval_every and patience >= 1, "
+                f"0 < lr <= 1 and 0 <= weight_decay < 1, got {self.steps}, {self.batch_size}, "
+                f"{self.eval_every}, {self.patience}, {self.lr}, {self.weight_decay}"
             )
 
 
 @dataclass
 class RerankTrainReport:
-    """What training did: class balance, loss per epoch, training AUC and accuracy."""
+    """What training did: class balance, losses per check, AUCs, the chosen blend."""
 
     class_balance: dict[str, Any]
     pos_weight: float
+    validation_balance: dict[str, Any] | None = None
+    steps: list[int] = field(default_factory=list)
     losses: list[float] = field(default_factory=list)
+    validation_losses: list[float] = field(default_factory=list)
+    steps_run: int = 0
+    best_step: int = 0
     train_auc: float = float("nan")
     train_accuracy: float = float("nan")
+    validation_auc: float = float("nan")
+    blend_weight: float = 0.0
+    blend_table: list[tuple[float, float]] = field(default_factory=list)
+    validation_recall_retrieval: float = float("nan")
+    validation_recall_head: float = float("nan")
+    validation_recall_blend: float = float("nan")
     seconds: float = 0.0
     config: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (NaN written as None)."""
-        out = asdict(self)
-        for name in ("train_auc", "train_accuracy"):
-            out[name] = out[name] if np.isfinite(out[name]) else None
-        out["losses"] = [v if np.isfinite(v) else None for v in self.losses]
-        out["class_balance"] = {
-            k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-            for k, v in self.class_balance.items()
-        }
-        return out
+
+        def clean(value: Any) -> Any:
+            if isinstance(value, float) and not np.isfinite(value):
+                return None
+            if isinstance(value, dict):
+                return {k: clean(v) for k, v in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [clean(v) for v in value]
+            return value
+
+        return clean(asdict(self))
 
     def summary(self) -> str:
         """One line for the console."""
         balance = self.class_balance
-        return (
+        text = (
             f"{balance['pairs']} pairs ({balance['positives']} positive, "
             f"{balance['negatives']} negative, {balance['skipped_between_radii']} skipped "
-            f"between radii); final loss {self.losses[-1]:.4f}, training AUC "
-            f"{self.train_auc:.4f}, accuracy {self.train_accuracy:.4f}"
+            f"between radii); {self.steps_run} steps (best {self.best_step}), final loss "
+            f"{self.losses[-1]:.4f}, training AUC {self.train_auc:.4f}"
         )
+        if self.validation_balance is not None:
+            text += (
+                f"; validation AUC {self.validation_auc:.4f}, R@1 retrieval "
+                f"{self.validation_recall_retrieval:.2f} / head "
+                f"{self.validation_recall_head:.2f} / blend {self.validation_recall_blend:.2f} "
+                f"(blend weight {self.blend_weight:.4g})"
+            )
+        return text
 
 
 def _new_head(dim: int, inputs: Sequence[str], seed: int) -> RerankHead:
@@ -90,76 +129,140 @@ def _new_head(dim: int, inputs: Sequence[str], seed: int) -> RerankHead:
         return RerankHead(descriptor_dim=dim, inputs=inputs)
 
 
-def _predict(
-    head: RerankHead, descriptors: torch.Tensor, pairs: CandidatePairs, batch: int
-) -> np.ndarray:
-    out = []
-    head.eval()
-    query = torch.from_numpy(pairs.query).to(descriptors.device)
-    candidate = torch.from_numpy(pairs.candidate).to(descriptors.device)
-    with torch.no_grad():
-        for lo in range(0, len(pairs), batch):
-            q = descriptors[query[lo : lo + batch]]
-            d = descriptors[candidate[lo : lo + batch]]
-            out.append(head(q, d).cpu().numpy())
-    return np.concatenate(out) if out else np.zeros(0, np.float32)
+def _check_pairs(pairs: CandidatePairs, what: str) -> None:
+    if len(pairs) == 0:
+        raise RetrievalError(f"no labelled {what} candidate pairs for the re-ranking head")
+    if pairs.query.max() >= len(pairs.query_descriptors) or pairs.candidate.max() >= len(
+        pairs.database_descriptors
+    ):
+        raise RetrievalError(f"{what} candidate indices do not belong to their descriptors")
+
+
+class _PairTensors:
+    """The pairs' descriptors and labels on the training device."""
+
+    def __init__(self, pairs: CandidatePairs, device: torch.device) -> None:
+        self.queries = torch.from_numpy(np.ascontiguousarray(pairs.query_descriptors)).to(device)
+        self.database = torch.from_numpy(np.ascontiguousarray(pairs.database_descriptors)).to(
+            device
+        )
+        self.query = torch.from_numpy(pairs.query).to(device)
+        self.candidate = torch.from_numpy(pairs.candidate).to(device)
+        self.labels = torch.from_numpy(pairs.label).to(device)
+
+    def logits(self, head: RerankHead, rows: torch.Tensor) -> torch.Tensor:
+        return head(self.queries[self.query[rows]], self.database[self.candidate[rows]])
+
+    def predict(self, head: RerankHead, batch: int) -> np.ndarray:
+        out = []
+        head.eval()
+        with torch.no_grad():
+            for lo in range(0, len(self.labels), batch):
+                rows = torch.arange(
+                    lo, min(lo + batch, len(self.labels)), device=self.labels.device
+                )
+                out.append(self.logits(head, rows).double().cpu().numpy())
+        return np.concatenate(out) if out else np.zeros(0)
+
+
+def _bce(logits: np.ndarray, labels: np.ndarray, pos_weight: float) -> float:
+    log_p = -np.logaddexp(0.0, -logits)
+    log_not_p = -np.logaddexp(0.0, logits)
+    return float(-(pos_weight * labels * log_p + (1.0 - labels) * log_not_p).mean())
 
 
 def train_head(
     candidates: CandidatePairs,
-    train: DescriptorSet,
     inputs: Sequence[str] = ("q", "d"),
     config: RerankTrainConfig | None = None,
     head: RerankHead | None = None,
+    validation: CandidatePairs | None = None,
 ) -> tuple[RerankHead, RerankTrainReport]:
-    """Fit a head (new, seeded, unless ``head`` is given) on labelled candidate pairs of
-    ``train``; returns the head in eval mode and the training report."""
+    """Fit a head (new, seeded, unless ``head`` is given) on labelled candidate pairs;
+    with ``validation`` pairs, stop early on their loss and choose the blend weight on
+    their Recall@1. Returns the head in eval mode and the training report."""
     cfg = config or RerankTrainConfig()
-    if len(candidates) == 0:
-        raise RetrievalError("no labelled candidate pairs to train the re-ranking head on")
+    _check_pairs(candidates, "training")
     if candidates.positives == 0 or candidates.negatives == 0:
         raise RetrievalError(
             f"re-ranking training needs both classes, got {candidates.positives} positive and "
             f"{candidates.negatives} negative pairs"
         )
-    if max(candidates.query.max(), candidates.candidate.max()) >= len(train):
-        raise RetrievalError("candidate indices do not belong to the given training set")
+    if validation is not None:
+        _check_pairs(validation, "validation")
     from tqdm.auto import tqdm
 
     device = torch.device(cfg.device)
-    model = head if head is not None else _new_head(train.dim, inputs, cfg.seed)
+    dim = candidates.query_descriptors.shape[1]
+    model = head if head is not None else _new_head(dim, inputs, cfg.seed)
     model = model.to(device)
-    descriptors = torch.from_numpy(train.descriptors).to(device)
-    query = torch.from_numpy(candidates.query).to(device)
-    candidate = torch.from_numpy(candidates.candidate).to(device)
-    labels = torch.from_numpy(candidates.label).to(device)
+    train = _PairTensors(candidates, device)
+    val = _PairTensors(validation, device) if validation is not None else None
     pos_weight = candidates.negatives / candidates.positives if cfg.balance else 1.0
     loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=torch.tensor(pos_weight, device=device))
-    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    optimiser = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     generator = torch.Generator().manual_seed(cfg.seed)
     report = RerankTrainReport(
-        class_balance=candidates.class_balance(), pos_weight=float(pos_weight), config=asdict(cfg)
+        class_balance=candidates.class_balance(),
+        pos_weight=float(pos_weight),
+        validation_balance=None if validation is None else validation.class_balance(),
+        config=asdict(cfg),
     )
     start = time.perf_counter()
-    bar = tqdm(range(cfg.epochs), desc="re-ranking head", unit="epoch", disable=not cfg.progress)
-    for _epoch in bar:
+    best_state = copy.deepcopy(model.state_dict())
+    best_loss, stale, running, counted = float("inf"), 0, 0.0, 0
+    bar = tqdm(
+        range(1, cfg.steps + 1), desc="re-ranking head", unit="step", disable=not cfg.progress
+    )
+    for step in bar:
         model.train()
-        order = torch.randperm(len(candidates), generator=generator).to(device)
-        total = 0.0
-        for lo in range(0, len(order), cfg.batch_size):
-            rows = order[lo : lo + cfg.batch_size]
-            logits = model(descriptors[query[rows]], descriptors[candidate[rows]])
-            loss = loss_fn(logits, labels[rows])
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
-            total += float(loss.detach()) * len(rows)
-        report.losses.append(total / len(order))
-        bar.set_postfix(loss=f"{report.losses[-1]:.4f}")
+        rows = torch.randint(len(candidates), (cfg.batch_size,), generator=generator).to(device)
+        loss = loss_fn(train.logits(model, rows), train.labels[rows])
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        value = float(loss.detach())
+        if not np.isfinite(value):
+            raise RetrievalError(f"re-ranking training: non-finite loss at step {step}")
+        running, counted = running + value, counted + 1
+        report.steps_run = step
+        if step % cfg.eval_every and step != cfg.steps:
+            continue
+        report.steps.append(step)
+        report.losses.append(running / counted)
+        running, counted = 0.0, 0
+        if val is None:
+            best_state, report.best_step = copy.deepcopy(model.state_dict()), step
+            continue
+        val_loss = _bce(val.predict(model, cfg.batch_size), validation.label, pos_weight)
+        report.validation_losses.append(val_loss)
+        bar.set_postfix(loss=f"{report.losses[-1]:.4f}", val=f"{val_loss:.4f}")
+        if val_loss < best_loss - 1e-6:
+            best_loss, stale, report.best_step = val_loss, 0, step
+            best_state = copy.deepcopy(model.state_dict())
+        else:
+            stale += 1
+            if stale >= cfg.patience:
+                break
     bar.close()
-    logits = _predict(model, descriptors, candidates, cfg.batch_size)
+    model.load_state_dict(best_state)
+    logits = train.predict(model, cfg.batch_size)
     report.train_auc = roc_auc(logits, candidates.label)
     report.train_accuracy = float(((logits > 0) == (candidates.label > 0.5)).mean())
+    if validation is not None and val is not None:
+        val_logits = val.predict(model, cfg.batch_size)
+        report.validation_auc = roc_auc(val_logits, validation.label)
+        report.validation_recall_retrieval = blend_recall_at_1(
+            validation, -validation.distance, 0.0
+        )
+        report.validation_recall_head = blend_recall_at_1(validation, val_logits, 0.0)
+        if cfg.blend:
+            beta, table = choose_blend(validation, val_logits)
+            report.blend_weight, report.blend_table = beta, table
+        report.validation_recall_blend = blend_recall_at_1(
+            validation, val_logits, report.blend_weight
+        )
+    model.blend_weight = float(report.blend_weight)
     report.seconds = time.perf_counter() - start
     model.eval()
     model.training_info = report.to_dict()
@@ -169,24 +272,42 @@ def train_head(
 def train_rerank_head(
     manifest: Manifest,
     descriptors: np.ndarray,
-    train_manifest: Manifest | None = None,
+    queries: Manifest | None = None,
+    database: Manifest | None = None,
+    validation: Manifest | None = None,
     *,
     inputs: Sequence[str] = ("q", "d"),
     k: int = DEFAULT_K,
     positive_radius: float = POSITIVE_RADIUS,
-    negative_radius: float = NEGATIVE_RADIUS,
+    negative_radius: float | None = None,
+    across_campaigns: bool = False,
     config: RerankTrainConfig | None = None,
     index: IndexConfig | str | None = None,
 ) -> tuple[RerankHead, RerankTrainReport]:
-    """Mine candidates among the training scans and train a head on them.
+    """Mine candidates and train a head on them.
 
-    ``descriptors[i]`` belongs to ``manifest`` row ``i``; ``train_manifest`` (default: all
-    of ``manifest``) selects the training scans, e.g. ``tempo_vine_train(manifest)``. The
-    head records the scan keys it was trained on, so that evaluation refuses test
-    queries it has seen.
+    ``descriptors[i]`` belongs to ``manifest`` row ``i``. The training ``queries``
+    (default: all of ``manifest``) and the ``validation`` queries (optional, for early
+    stopping and the blend weight) retrieve from ``database`` (default: all of
+    ``manifest``), each from the other runs of its campaign. The head records the scan
+    keys of both query sets, so that evaluation refuses test queries it has seen.
     """
-    train = DescriptorSet.from_manifest(manifest, descriptors, train_manifest)
-    candidates = mine_candidates(train, k, positive_radius, negative_radius, index)
-    head, report = train_head(candidates, train, inputs, config)
-    head.training_query_keys = np.unique(train.keys)
+    base = DescriptorSet.from_manifest(manifest, descriptors, database)
+    train = DescriptorSet.from_manifest(manifest, descriptors, queries)
+    mine = dict(
+        k=k,
+        positive_radius=positive_radius,
+        negative_radius=negative_radius,
+        index=index,
+        across_campaigns=across_campaigns,
+    )
+    candidates = mine_candidates(train, base, **mine)
+    val_pairs = None
+    keys = [train.keys]
+    if validation is not None and len(validation):
+        held = DescriptorSet.from_manifest(manifest, descriptors, validation)
+        val_pairs = mine_candidates(held, base, **mine)
+        keys.append(held.keys)
+    head, report = train_head(candidates, inputs, config, validation=val_pairs)
+    head.training_query_keys = np.unique(np.concatenate(keys))
     return head, report

@@ -60,9 +60,7 @@ def _leaf_height_fraction(mesh: Mesh, world: World, layout: Layout) -> np.ndarra
     return np.clip((above - phen.canopy_bottom_m) / span, 0.0, 1.0)
 
 
-def standing_people(
-    layout: Layout, count: int, rng: np.random.Generator
-) -> Mesh:
+def standing_people(layout: Layout, count: int, rng: np.random.Generator) -> Mesh:
     """``count`` people (boxes 0.45 x 0.3 m, 1.6-1.9 m tall) beside the vines of random
     corridors of the trellis block."""
     if count == 0:
