@@ -18,8 +18,14 @@
    Livox and Velodyne) with 1 and with 2 worker processes: scans/s, the
    speed-up, and the CPU time split between building worlds, rendering and
    writing the CSV files.
+4. Realism (``--realism DIR``): the realism figures of a simulated (or real) dataset in
+   the TEMPO-VINE layout, as ``vinelpr simulate --report`` prints them: returns per
+   frame, points within and beyond 10 m, mean range, and the place aliasing (Scan
+   Context R@1 of run2 against run1 + run3, share of negatives closer than the median
+   positive). They are reported, never tuned to.
 
     python benchmarks/bench_sim.py [--scans 20] [--oracle-step 256] [--pipeline-scans 40]
+    python benchmarks/bench_sim.py --realism runs/demo/data --skip-sensors --skip-pipeline
 """
 
 from __future__ import annotations
@@ -221,10 +227,20 @@ def main() -> None:
     parser.add_argument("--oracle-step", type=int, default=256, help="oracle casts every N-th ray")
     parser.add_argument("--pipeline-scans", type=int, default=40, help="scans per run and sensor")
     parser.add_argument("--skip-pipeline", action="store_true")
+    parser.add_argument("--skip-sensors", action="store_true")
+    parser.add_argument(
+        "--realism", metavar="DIR", default=None, help="dataset to print the realism figures of"
+    )
     args = parser.parse_args()
-    bench_sensors(args.scans, args.oracle_step)
+    if not args.skip_sensors:
+        bench_sensors(args.scans, args.oracle_step)
     if not args.skip_pipeline:
         bench_pipeline(args.pipeline_scans)
+    if args.realism is not None:
+        from vinelpr.experiments.realism import write_realism
+
+        print(f"\nrealism figures of {args.realism} (also written to its realism.json)")
+        print(write_realism(args.realism))
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 # (`section.key=value`, as after `vinelpr train --set`) applied on top of a method's
 # base configuration, for every method (`train`) and per method (`methods`).
 #   full: the paper's settings (200 epochs, batches of 2048, the full networks): a GPU.
-#   demo: narrow networks and a few epochs, so every experiment fits a laptop CPU.
+#   demo: narrow networks and a few epochs, so every experiment fits a laptop CPU; every
+#         learned method gives a 64-d descriptor, so the comparison is at equal size.
 #   tiny: the smoke test (one epoch of very small networks), seconds per model.
 methods:
   minkunext_vine: {label: MinkUNeXt-VINE, config: ../minkunext_vine_fused.yaml}
@@ -28,11 +29,11 @@ scales:
     simulate: {preset: demo}
     simulate_blt: {preset: blt}
     train:
-      - train.epochs=6
+      - train.epochs=4
       - train.batch_size=32
       - train.batch_size_limit=64
       - train.chunk_size=16
-      - train.milestones=[5]
+      - train.milestones=[3]
       - validation.zones=2
       - validation.zone_radius=10.0
     methods:
@@ -40,10 +41,11 @@ scales:
         - "model.options={stem_channels: 16, encoder_channels: [16, 32, 32, 64], decoder_channels: 64, descriptor_dim: 64}"
         - "loss.matryoshka={enabled: true, dims: [16, 32, 64], weights: [1.0, 0.5, 0.25]}"
       minkunext:
-        - "model.options={stem_channels: 16, encoder_channels: [16, 32, 32, 64], decoder_channels: [64, 64, 64], descriptor_dim: 128}"
-      minkloc3dv2: []
+        - "model.options={stem_channels: 16, encoder_channels: [16, 32, 32, 64], decoder_channels: [64, 64, 64], descriptor_dim: 64}"
+      minkloc3dv2:
+        - "model.options={descriptor_dim: 64}"
       pointnetvlad:
-        - "model.options={num_points: 1024, feature_size: 256, num_clusters: 16, descriptor_dim: 128}"
+        - "model.options={num_points: 1024, feature_size: 256, num_clusters: 16, descriptor_dim: 64}"
     rerank: {steps: 3000, k: 25, batch_size: 1024}
     latency_scans: 16
   tiny:

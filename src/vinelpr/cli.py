@@ -555,10 +555,10 @@ def rerank() -> None:
 @click.option(
     "--mining",
     type=click.Choice(["held_out", "train"]),
-    default="held_out",
+    default="train",
     show_default=True,
-    help="Query source: scans of the backbone's validation zones (never trained on) or "
-    "its training scans.",
+    help="Training queries: the backbone's training scans, or only the scans of its "
+    "validation zones (never trained on; few). Validation queries are always zone scans.",
 )
 @click.option(
     "--skip-band",
@@ -572,6 +572,13 @@ def rerank() -> None:
     "--across-campaigns",
     is_flag=True,
     help="Let other campaigns' runs join each query's database (default: its own campaign).",
+)
+@click.option(
+    "--no-blend",
+    "no_blend",
+    is_flag=True,
+    help="Order candidates by the head alone, as the paper does (default: the head's logit "
+    "blended with the retrieval distance, weight chosen on the validation queries).",
 )
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None)
@@ -590,6 +597,7 @@ def rerank_train(
     mining: str,
     negative_radius: float | None,
     across_campaigns: bool,
+    no_blend: bool,
     seed: int,
     out: Path | None,
     device: str,
@@ -597,9 +605,9 @@ def rerank_train(
 ) -> None:
     """Train a re-ranking head on the run's training runs and save it beside the run.
 
-    Queries come from the backbone's held-out validation zones (--mining), each searched
-    against the other runs of its campaign; training stops early on the validation
-    queries, which also choose how the head's score blends with the retrieval distance."""
+    Each query searches the other runs of its campaign; training stops early on the
+    scans of the backbone's validation zones, which also choose how the head's score
+    blends with the retrieval distance."""
     from vinelpr.experiments.evaluate import train_run_rerank_head
 
     train_run_rerank_head(
@@ -614,6 +622,7 @@ def rerank_train(
         mining=mining,
         negative_radius=negative_radius,
         across_campaigns=across_campaigns,
+        blend=not no_blend,
         seed=seed,
         out=out,
         device=device,

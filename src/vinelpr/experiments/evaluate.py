@@ -318,9 +318,10 @@ def train_run_rerank_head(
     steps: int = 3000,
     batch_size: int = 1024,
     lr: float = 1e-3,
-    mining: str = "held_out",
+    mining: str = "train",
     negative_radius: float | None = None,
     across_campaigns: bool = False,
+    blend: bool = True,
     seed: int = 0,
     out: Path | None = None,
     device: str = "cpu",
@@ -330,7 +331,9 @@ def train_run_rerank_head(
     """Mine candidates among the run's training-run scans, train a head, save it beside the
     run (the run folder and the head file are locked meanwhile; ``force`` breaks stale
     locks). ``mining``: the query source (:mod:`vinelpr.rerank.queries`);
-    ``negative_radius``: skip candidates between 5 m and it (default: all negative)."""
+    ``negative_radius``: skip candidates between 5 m and it (default: all negative);
+    ``blend``: order by the head's logit blended with the retrieval distance (weight
+    chosen on validation), else by the head alone."""
     from vinelpr.rerank import RerankTrainConfig
 
     loaded = load_run(run_or_checkpoint, device)
@@ -339,7 +342,13 @@ def train_run_rerank_head(
     if out is not None:
         check_writable(target, "re-ranking head")
     config = RerankTrainConfig(
-        steps=steps, batch_size=batch_size, lr=lr, seed=seed, device=device, progress=False
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        seed=seed,
+        blend=blend,
+        device=device,
+        progress=False,
     )
     settings = {
         "inputs": tuple(inputs),

@@ -72,7 +72,7 @@ class RerankSettings(StrictModel):
     k: int = Field(25, ge=1)
     batch_size: int = Field(1024, ge=1)
     lr: float = Field(1e-3, gt=0.0)
-    mining: Literal["held_out", "train"] = "held_out"
+    mining: Literal["held_out", "train"] = "train"
     negative_radius: float | None = Field(None, gt=0.0)
     across_campaigns: bool = False
 

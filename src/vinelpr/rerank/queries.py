@@ -3,11 +3,14 @@
 At test time the queries are scans the backbone never trained on, searched against a
 database it did train on. Two sources are offered:
 
-- ``held_out`` (default): the scans of the backbone's validation zones, which it never
-  trained on. With two or more zones, alternate zones train and validate the head; a
-  single zone is cut in two halves across its centre (west / east).
-- ``train``: the backbone's own training scans as training queries (descriptors it has
-  memorised), the validation-zone scans as validation queries.
+- ``train`` (default): the backbone's own training scans as training queries, the
+  validation-zone scans (never trained on) as validation queries, which stop the
+  head's training and choose its blend with the retrieval distance.
+- ``held_out``: only the scans of the backbone's validation zones. With two or more
+  zones, alternate zones train and validate the head; a single zone is cut in two
+  halves across its centre (west / east). Its queries are not memorised, but few: at
+  demo scale 53 training and 53 validation queries, too few to train or to choose the
+  blend, and it lowered R@1 where ``train`` kept it (docs/results).
 
 Both search the training runs' scans as database (:func:`vinelpr.rerank.mine_candidates`
 keeps each query to the other runs of its campaign).
@@ -45,7 +48,7 @@ def _zone_of_rows(xy: np.ndarray, centres: np.ndarray) -> np.ndarray:
 
 
 def head_queries(
-    scans: Manifest, zones: dict[str, Any] | None, source: str = "held_out"
+    scans: Manifest, zones: dict[str, Any] | None, source: str = "train"
 ) -> HeadQueries:
     """Split the training-run ``scans`` into the head's training and validation queries.
 

@@ -5,8 +5,8 @@
 - ``demo``: the TEMPO-VINE geometry at a smaller count: 6 rows of 80-84 m, 2.3-2.6 m
   apart, 30 m headlands with the landmarks beyond them; one campaign per phenological
   stage of the paper (early growth, flowering, pre-harvest); run1 drives 5 corridors,
-  run2 4 (the last 2 against run1), run3 3 as a loop; a scan every metre (about
-  3,200 scans per sensor).
+  run2 4 (the last 2 against run1), run3 3 as a loop; a scan every 3 m (about
+  1,100 scans per sensor).
 - ``tempo-vine``: full scale: 12 rows of 99-107 m, a pergola block, the ten
   campaigns of the default table, runs 1/2/3 as in TEMPO-VINE.
 - ``blt``: a BLT-like dataset: 5 rows of about 50 m, closed loops, one Ouster
@@ -83,7 +83,9 @@ def _demo(seed: int) -> SimConfig:
         ground=GroundConfig(margin_m=30.0),
         headland_m=30.0,
         sensors=(DEFAULT_MOUNTS["livox"], DEFAULT_MOUNTS["velodyne"]),
-        trajectory=TrajectoryConfig(run1_rows=5, run2_rows=4, run2_reversed=2, run3_rows=3),
+        trajectory=TrajectoryConfig(
+            run1_rows=5, run2_rows=4, run2_reversed=2, run3_rows=3, scan_spacing_m=3.0
+        ),
         campaigns=default_campaigns(["02", "05", "08"]),
     )
 
