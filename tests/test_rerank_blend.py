@@ -72,10 +72,55 @@ def test_blend_recall_by_hand():
 def test_choose_blend_takes_the_best_and_the_larger_weight_on_ties():
     pairs = hand_pairs()
     logits = np.array([0.0, 1.0, -1.0, 0.0, 0.4, -1.0])
-    beta, table = choose_blend(pairs, logits, grid=[0.0, 0.5, 1.0, 10.0])
+    beta, table = choose_blend(pairs, logits, grid=[0.0, 0.5, 1.0, 10.0], min_evidence=0.0)
     # 0.5: query 0 -> [0, 0.75, ...] right; query 1 -> [0, 0.4 - 1.0] right: ties with 1.0
+    # 0.0 fixes query 0 but breaks query 1: no gain over the reference (10.0)
     assert [recall for _, recall in table] == [50.0, 100.0, 100.0, 50.0]
     assert beta == 1.0
+    # one fixed query, none broken: 1 - 0 is not more than 1 * sqrt(1), keep retrieval
+    assert choose_blend(pairs, logits, grid=[0.0, 0.5, 1.0, 10.0])[0] == 10.0
+
+
+def _two_candidate_pairs(kinds: str) -> tuple[CandidatePairs, np.ndarray]:
+    """One query per letter, two candidates each (distances 1.0, 2.0). ``f``: rank 1 is
+    the match and the head prefers it (the head fixes it); ``b``: rank 0 is the match
+    but the head prefers rank 1 (breaks it); ``r``: rank 0 is the match and the head
+    agrees; ``n``: neither candidate matches."""
+    label = {"f": (0, 1), "b": (1, 0), "r": (1, 0), "n": (0, 0)}
+    logit = {"f": (0.0, 5.0), "b": (0.0, 5.0), "r": (5.0, 0.0), "n": (0.0, 0.0)}
+    n = len(kinds)
+    pairs = CandidatePairs(
+        query=np.repeat(np.arange(n), 2),
+        candidate=np.arange(2 * n),
+        rank=np.tile([0, 1], n),
+        metres=np.array([m for c in kinds for m in (2.0 if label[c][0] else 30.0, 2.0)]),
+        distance=np.tile([1.0, 2.0], n),
+        label=np.array([v for c in kinds for v in label[c]], np.float32),
+        query_descriptors=np.zeros((n, 4), np.float32),
+        database_descriptors=np.zeros((2 * n, 4), np.float32),
+        num_queries=n,
+        num_skipped=0,
+        k=2,
+        positive_radius=5.0,
+        negative_radius=None,
+        queries_with_positive=sum(c != "n" for c in kinds),
+    )
+    return pairs, np.array([v for c in kinds for v in logit[c]])
+
+
+def test_choose_blend_needs_paired_evidence_beyond_noise():
+    # head alone (weight 0): fixes 3, breaks 1 -> 3 - 1 = 2, sqrt(3 + 1) = 2
+    pairs, logits = _two_candidate_pairs("fffbrrrrrnn")
+    beta, table = choose_blend(pairs, logits, grid=[0.0, 1e9])
+    assert [w for w, _ in table] == [0.0, 1e9]
+    assert [r for _, r in table] == pytest.approx([100.0 * 8 / 11, 100.0 * 6 / 11])
+    assert beta == 1e9  # 2 is not more than 1 standard deviation (2): retrieval kept
+    assert choose_blend(pairs, logits, grid=[0.0, 1e9], min_evidence=0.9)[0] == 0.0
+    # fixes 5, breaks 1: 4 > sqrt(6) = 2.45
+    pairs, logits = _two_candidate_pairs("fffffbrrrrrnn")
+    assert choose_blend(pairs, logits, grid=[0.0, 1e9])[0] == 0.0
+    with pytest.raises(RetrievalError):
+        choose_blend(pairs, logits, grid=[0.0, 1e9], min_evidence=-1.0)
 
 
 def test_head_scores_follow_the_blend_and_keep_retrieval_order_when_heavy():

@@ -29,11 +29,11 @@ scales:
     simulate: {preset: demo}
     simulate_blt: {preset: blt}
     train:
-      - train.epochs=4
+      - train.epochs=3
       - train.batch_size=32
       - train.batch_size_limit=64
       - train.chunk_size=16
-      - train.milestones=[3]
+      - train.milestones=[2]
       - validation.zones=2
       - validation.zone_radius=10.0
     methods:

@@ -580,6 +580,14 @@ def rerank() -> None:
     help="Order candidates by the head alone, as the paper does (default: the head's logit "
     "blended with the retrieval distance, weight chosen on the validation queries).",
 )
+@click.option(
+    "--blend-evidence",
+    type=click.FloatRange(min=0.0),
+    default=1.0,
+    show_default=True,
+    help="Leave retrieval's order only when, on the validation queries, the blend fixes "
+    "more queries than it breaks by this many standard deviations (0: any gain).",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None)
 @device_option
@@ -598,6 +606,7 @@ def rerank_train(
     negative_radius: float | None,
     across_campaigns: bool,
     no_blend: bool,
+    blend_evidence: float,
     seed: int,
     out: Path | None,
     device: str,
@@ -623,6 +632,7 @@ def rerank_train(
         negative_radius=negative_radius,
         across_campaigns=across_campaigns,
         blend=not no_blend,
+        blend_evidence=blend_evidence,
         seed=seed,
         out=out,
         device=device,

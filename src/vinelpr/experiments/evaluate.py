@@ -322,6 +322,7 @@ def train_run_rerank_head(
     negative_radius: float | None = None,
     across_campaigns: bool = False,
     blend: bool = True,
+    blend_evidence: float = 1.0,
     seed: int = 0,
     out: Path | None = None,
     device: str = "cpu",
@@ -333,7 +334,8 @@ def train_run_rerank_head(
     locks). ``mining``: the query source (:mod:`vinelpr.rerank.queries`);
     ``negative_radius``: skip candidates between 5 m and it (default: all negative);
     ``blend``: order by the head's logit blended with the retrieval distance (weight
-    chosen on validation), else by the head alone."""
+    chosen on validation, away from retrieval's order only with ``blend_evidence``
+    standard deviations of paired evidence), else by the head alone."""
     from vinelpr.rerank import RerankTrainConfig
 
     loaded = load_run(run_or_checkpoint, device)
@@ -347,6 +349,7 @@ def train_run_rerank_head(
         lr=lr,
         seed=seed,
         blend=blend,
+        blend_evidence=blend_evidence,
         device=device,
         progress=False,
     )

@@ -75,6 +75,7 @@ class RerankSettings(StrictModel):
     mining: Literal["held_out", "train"] = "train"
     negative_radius: float | None = Field(None, gt=0.0)
     across_campaigns: bool = False
+    blend_evidence: float = Field(1.0, ge=0.0, le=100.0)
 
 
 class ScaleSpec(StrictModel):

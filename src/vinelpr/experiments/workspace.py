@@ -291,6 +291,7 @@ class Workspace:
             mining=settings.mining,
             negative_radius=settings.negative_radius,
             across_campaigns=settings.across_campaigns,
+            blend_evidence=settings.blend_evidence,
             seed=self.seed,
             out=target,
             device=self.device,

@@ -37,7 +37,9 @@ class RerankTrainConfig:
     """Optimisation settings: ``steps`` Adam steps on batches of ``batch_size`` pairs,
     validation every ``eval_every`` steps, early stop after ``patience`` checks without
     a lower validation loss; ``balance`` weights positives by negatives/positives;
-    ``blend``: choose the blend weight on validation (else the head's order alone)."""
+    ``blend``: choose the blend weight on validation (else the head's order alone), a
+    weight other than retrieval's order only with ``blend_evidence`` standard deviations
+    of evidence (:func:`vinelpr.rerank.blend.choose_blend`)."""
 
     steps: int = 3000
     batch_size: int = 1024
@@ -48,6 +50,7 @@ class RerankTrainConfig:
     seed: int = 0
     balance: bool = False
     blend: bool = True
+    blend_evidence: float = 1.0
     device: str = "cpu"
     progress: bool = True
 
@@ -59,6 +62,7 @@ class RerankTrainConfig:
             or self.patience < 1
             or not 0 < self.lr <= 1
             or not 0 <= self.weight_decay < 1
+            or not self.blend_evidence >= 0
         ):
             raise RetrievalError(
                 "re-ranking training needs steps, batch_size, eval_every and patience >= 1, "
@@ -257,7 +261,7 @@ def train_head(
         )
         report.validation_recall_head = blend_recall_at_1(validation, val_logits, 0.0)
         if cfg.blend:
-            beta, table = choose_blend(validation, val_logits)
+            beta, table = choose_blend(validation, val_logits, min_evidence=cfg.blend_evidence)
             report.blend_weight, report.blend_table = beta, table
         report.validation_recall_blend = blend_recall_at_1(
             validation, val_logits, report.blend_weight
