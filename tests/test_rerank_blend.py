@@ -229,3 +229,45 @@ def test_head_queries_from_held_out_zones_and_from_training_scans():
     with pytest.raises(RetrievalError, match="validation zones"):
         head_queries(scans, None, "held_out")
     assert len(head_queries(scans, None, "train").validation) == 0
+
+
+def test_validation_blocks_hold_out_every_fifth_block_of_each_run():
+    from vinelpr.rerank.train import split_validation_blocks
+
+    n_a, n_b = 100, 30
+    runs = np.array(["s/c/run1"] * n_a + ["s/c/run3"] * n_b)
+    stamps = np.concatenate([np.arange(n_a)[::-1], np.arange(n_b)])  # run1 stored backwards
+    queries = DescriptorSet.from_arrays(
+        np.eye(n_a + n_b, 8, dtype=np.float32),
+        np.zeros((n_a + n_b, 2)),
+        timestamps=stamps,
+        runs=runs,
+        keys=np.arange(1, n_a + n_b + 1),
+    )
+    train, held = split_validation_blocks(queries)
+    # run1 in time order: block 2 = timestamps 40..59; run3 (30 scans) has blocks 0-1 only
+    assert sorted(held.timestamps.tolist()) == list(range(40, 60))
+    assert set(held.runs.tolist()) == {"s/c/run1"}
+    assert len(train) == n_a + n_b - 20
+    assert not set(train.keys.tolist()) & set(held.keys.tolist())
+
+
+def test_a_head_without_validation_keeps_retrieval_order():
+    pairs, _ = _two_candidate_pairs("fffffbrrrrrnn")
+    rng = np.random.default_rng(0)
+    pairs = CandidatePairs(
+        **{
+            **pairs.__dict__,
+            "query_descriptors": rng.normal(size=(13, 4)).astype(np.float32),
+            "database_descriptors": rng.normal(size=(26, 4)).astype(np.float32),
+        }
+    )
+    config = RerankTrainConfig(steps=20, batch_size=8, eval_every=10, progress=False)
+    head, report = train_head(pairs, ("q", "d"), config)
+    assert report.validation_balance is None and report.blend_weight > 0
+    logits = head.candidate_logits(
+        pairs.query_descriptors[pairs.query], pairs.database_descriptors[pairs.candidate][:, None]
+    )[:, 0]
+    assert blend_recall_at_1(pairs, logits, report.blend_weight) == blend_recall_at_1(
+        pairs, -pairs.distance, 0.0
+    )

@@ -229,7 +229,9 @@ def test_train_from_manifest_then_evaluate():
     descriptors = place_descriptors(local, dim=16, length_scale=6.0, noise=0.15)
     train = tempo_vine_train(manifest)
     head, report = train_rerank_head(manifest, descriptors, train, train, k=25, config=FAST)
-    assert report.class_balance["queries"] == len(train) == 140
+    # without validation queries, blocks of the training queries validate: 140 = 100 + 40
+    assert report.class_balance["queries"] + report.validation_balance["queries"] == 140
+    assert report.validation_balance["queries"] == 40
     np.testing.assert_array_equal(head.training_query_keys, np.unique(scan_keys(train)))
     result = evaluate_protocol(
         manifest, descriptors, tempo_vine_test_pairs(manifest), rerank_head=head

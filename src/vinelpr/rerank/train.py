@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from vinelpr.rerank.blend import blend_recall_at_1, choose_blend
+from vinelpr.rerank.blend import blend_grid, blend_recall_at_1, choose_blend
 from vinelpr.rerank.head import RerankHead
 from vinelpr.rerank.metrics import roc_auc
 from vinelpr.rerank.mining import DEFAULT_K, POSITIVE_RADIUS, CandidatePairs, mine_candidates
@@ -29,7 +29,13 @@ from vinelpr.retrieval.sets import DescriptorSet
 if TYPE_CHECKING:
     from vinelpr.datasets.manifest import Manifest
 
-__all__ = ["RerankTrainConfig", "RerankTrainReport", "train_head", "train_rerank_head"]
+__all__ = [
+    "RerankTrainConfig",
+    "RerankTrainReport",
+    "split_validation_blocks",
+    "train_head",
+    "train_rerank_head",
+]
 
 
 @dataclass(frozen=True)
@@ -93,6 +99,7 @@ class RerankTrainReport:
     validation_recall_blend: float = float("nan")
     seconds: float = 0.0
     config: dict[str, Any] = field(default_factory=dict)
+    validation_source: str = "none"
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (NaN written as None)."""
@@ -266,6 +273,9 @@ def train_head(
         report.validation_recall_blend = blend_recall_at_1(
             validation, val_logits, report.blend_weight
         )
+    elif cfg.blend:
+        # no validation evidence for the head: keep retrieval's order (the largest weight)
+        report.blend_weight = float(blend_grid(candidates, logits)[-1])
     model.blend_weight = float(report.blend_weight)
     report.seconds = time.perf_counter() - start
     model.eval()
@@ -305,13 +315,45 @@ def train_rerank_head(
         index=index,
         across_campaigns=across_campaigns,
     )
-    candidates = mine_candidates(train, base, **mine)
-    val_pairs = None
     keys = [train.keys]
+    source = "given"
     if validation is not None and len(validation):
         held = DescriptorSet.from_manifest(manifest, descriptors, validation)
+    else:
+        train, held = split_validation_blocks(train)
+        source = (
+            f"{len(held)} of the training queries (every {VALIDATION_EVERY}th block of "
+            f"{VALIDATION_BLOCK} consecutive scans of a run)"
+        )
+    candidates = mine_candidates(train, base, **mine)
+    val_pairs = None
+    if len(held):
         val_pairs = mine_candidates(held, base, **mine)
         keys.append(held.keys)
+    else:
+        source = "none"
     head, report = train_head(candidates, inputs, config, validation=val_pairs)
+    report.validation_source = source
+    head.training_info = report.to_dict()
     head.training_query_keys = np.unique(np.concatenate(keys))
     return head, report
+
+
+#: Without validation queries, every VALIDATION_EVERY-th block of VALIDATION_BLOCK
+#: consecutive training queries of a run validates (blocks keep neighbours together).
+VALIDATION_BLOCK = 20
+VALIDATION_EVERY = 5
+
+
+def split_validation_blocks(queries: DescriptorSet) -> tuple[DescriptorSet, DescriptorSet]:
+    """Split ``queries`` into (training, validation): within each run, in time order,
+    block ``b`` of :data:`VALIDATION_BLOCK` consecutive queries validates when
+    ``b % VALIDATION_EVERY == VALIDATION_EVERY // 2``. Runs shorter than that many
+    blocks give nothing; fewer than one validation block in all gives an empty set."""
+    held = np.zeros(len(queries), dtype=bool)
+    for run in np.unique(queries.runs).tolist():
+        rows = np.flatnonzero(queries.runs == run)
+        rows = rows[np.argsort(queries.timestamps[rows], kind="stable")]
+        block = np.arange(len(rows)) // VALIDATION_BLOCK
+        held[rows[block % VALIDATION_EVERY == VALIDATION_EVERY // 2]] = True
+    return queries.select(~held), queries.select(held)
