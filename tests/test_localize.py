@@ -110,7 +110,9 @@ def test_bundle_queries_equal_the_offline_pipeline(setup: dict[str, Path]) -> No
         probs = head.score_candidates(q, reference_db[top][None])[0]
         order = np.argsort(-probs, kind="stable")
         np.testing.assert_array_equal(match.ids, top[order])
-        np.testing.assert_allclose(match.scores, probs[order], rtol=1e-4)
+        # a heavy blend weight turns float32 descriptor noise into relative noise on
+        # probabilities near 0; compare those absolutely
+        np.testing.assert_allclose(match.scores, probs[order], rtol=1e-4, atol=1e-9)
         assert match.confidence == pytest.approx(float(probs[order][0]), rel=1e-4)
         assert match.easting == map_scans.easting[top[order][0]]
         assert match.latency.pairing_fusion > 0 and match.latency.rerank > 0
