@@ -403,38 +403,31 @@ def _train_head(
     # the whole scan set is described once and shared with `evaluate` (same cache entry)
     descriptors = describe_cached(loaded, manifest, echo)
     across = bool(settings["across_campaigns"])
-    arguments = dict(
-        inputs=settings["inputs"],
-        k=settings["k"],
-        positive_radius=loaded.config.data.positive_radius,  # type: ignore[attr-defined]
-        negative_radius=settings["negative_radius"],
-        config=config,
-    )
-    try:
-        head, report = train_rerank_head(
+
+    def fit(across_campaigns: bool):
+        return train_rerank_head(
             manifest,
             descriptors,
             split.train,
             train,
             split.validation,
-            across_campaigns=across,
-            **arguments,
+            inputs=settings["inputs"],
+            k=settings["k"],
+            positive_radius=loaded.config.data.positive_radius,  # type: ignore[attr-defined]
+            negative_radius=settings["negative_radius"],
+            across_campaigns=across_campaigns,
+            config=config,
         )
+
+    try:
+        head, report = fit(across)
     except RetrievalError:
         if across:
             raise
         # a campaign with one training run: its queries borrow the stage's other campaigns
         echo("mining: a campaign holds one training run; other campaigns join the database")
         across = True
-        head, report = train_rerank_head(
-            manifest,
-            descriptors,
-            split.train,
-            train,
-            split.validation,
-            across_campaigns=True,
-            **arguments,
-        )
+        head, report = fit(across)
     save_head(target, head)
     summary = {
         **report.to_dict(),
