@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from campaign_manifests import campaign_manifest
 from vinelpr.datasets import Manifest
 from vinelpr.rerank import (
     CandidatePairs,
@@ -189,21 +190,7 @@ def zone_manifest() -> Manifest:
     """Training runs run1 and run3 of campaign 05 along y = 0, x = 0..59."""
     runs = np.repeat(["run1", "run3"], 60)
     x = np.tile(np.arange(60.0), 2)
-    return Manifest(
-        dataset="tempo_vine",
-        site="vineyard",
-        campaign="05",
-        date="",
-        stage="flowering",
-        run=runs,
-        sensor="livox",
-        timestamp=np.arange(120) * 10**8,
-        path=[f"{r}/{i}.csv" for i, r in enumerate(runs)],
-        easting=500_000.0 + x,
-        northing=np.full(120, 4_000_000.0),
-        zone="32N",
-        gps_status=4,
-    )
+    return campaign_manifest(runs, x, np.zeros(len(runs)))
 
 
 def test_head_queries_from_held_out_zones_and_from_training_scans():

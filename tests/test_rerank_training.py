@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from campaign_manifests import campaign_manifest
 from vinelpr.datasets import Manifest
 from vinelpr.datasets.splits import tempo_vine_test_pairs, tempo_vine_train
 from vinelpr.rerank import (
@@ -206,21 +207,7 @@ def lane_manifest() -> Manifest:
     offsets = {"run1": 0.0, "run2": 0.6, "run3": -0.5}
     runs = np.repeat(list(offsets), 70)
     x = np.tile(np.arange(70.0), 3) + np.repeat([0.0, 0.3, 0.6], 70)
-    return Manifest(
-        dataset="tempo_vine",
-        site="vineyard",
-        campaign="05",
-        date="",
-        stage="flowering",
-        run=runs,
-        sensor="livox",
-        timestamp=np.arange(210) * 10**8,
-        path=[f"{r}/{i}.csv" for i, r in enumerate(runs)],
-        easting=500_000.0 + x,
-        northing=4_000_000.0 + np.array([offsets[r] for r in runs]),
-        zone="32N",
-        gps_status=4,
-    )
+    return campaign_manifest(runs, x, np.array([offsets[r] for r in runs]))
 
 
 def test_train_from_manifest_then_evaluate():
