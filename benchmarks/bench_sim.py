@@ -14,10 +14,11 @@
    minutes), extrapolated to the full frame by rays; its points are compared with
    Embree's on the same rays.
 2. Points per scan per sensor and stage (mean and spread over the frames).
-3. Pipeline. ``simulate`` on part of the demo preset (render + CSV write,
-   Livox and Velodyne) with 1 and with 2 worker processes: scans/s, the
-   speed-up, and the CPU time split between building worlds, rendering and
-   writing the CSV files.
+3. Pipeline. ``simulate`` on part of the demo preset (render + write, Livox and
+   Velodyne) with 1 and with 2 worker processes, once writing the compact ``.npz``
+   scans (the default) and once the TEMPO-VINE CSV text: scans/s, CPU per scan for
+   rendering and writing, bytes per scan and per point, and the npz / csv ratios of
+   bytes and time measured in the same run.
 4. Realism (``--realism DIR``): the realism figures of a simulated (or real) dataset in
    the TEMPO-VINE layout, as ``vinelpr simulate --report`` prints them: returns per
    frame, points within and beyond 10 m, mean range, and the place aliasing (Scan
@@ -200,25 +201,47 @@ def bench_sensors(n_scans: int, oracle_step: int) -> None:
         print(f"| {label:7} | {cells} |")
 
 
+def _scan_bytes(root: Path, scan_format: str) -> int:
+    return sum(p.stat().st_size for p in root.rglob(f"*.{scan_format}") if p.is_file())
+
+
 def bench_pipeline(scans: int) -> None:
     cfg = with_selection(get_preset("demo"), campaigns=["08"])
     trajectory = cfg.trajectory.model_copy(update={"max_scans_per_run": scans})
     cfg = cfg.model_copy(update={"trajectory": trajectory})
-    rates = {}
     print()
-    print("Pipeline: simulate() on the demo preset, campaign 08, render + CSV write")
+    print(
+        "Pipeline: simulate() on the demo preset, campaign 08 (render + write, Livox and "
+        "Velodyne),\nthe compact npz scans (default) against the TEMPO-VINE CSV text, same scans"
+    )
+    print(
+        f"{'format':>6} {'workers':>7} {'scans':>6} {'wall s':>7} {'scans/s':>8} "
+        f"{'render ms':>9} {'write ms':>8} {'bytes/scan':>11} {'bytes/point':>11}"
+    )
+    measured: dict[tuple[str, int], tuple[float, int, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
-            result = simulate(cfg, out=Path(tmp) / f"w{workers}", workers=workers, progress=False)
-            rates[workers] = result.scans_per_second
-            t, n = result.timings, result.n_scans
-            print(
-                f"  {workers} worker(s): {n} scans in {result.render_s:.1f} s = "
-                f"{result.scans_per_second:.1f} scans/s ({result.n_points / n:,.0f} points "
-                f"per scan); CPU per scan: render {1e3 * t['render_cpu_s'] / n:.1f} ms, CSV write "
-                f"{1e3 * t['write_cpu_s'] / n:.1f} ms; worlds {t['world_cpu_s']:.1f} s"
-            )
-    print(f"  speed-up with 2 workers: {rates[2] / rates[1]:.2f}x (on {os.cpu_count()} cores)")
+            for scan_format in ("csv", "npz"):
+                out = Path(tmp) / f"{scan_format}-w{workers}"
+                config = cfg.model_copy(update={"scan_format": scan_format})
+                result = simulate(config, out=out, workers=workers, progress=False)
+                t, n = result.timings, result.n_scans
+                size = _scan_bytes(out, scan_format)
+                measured[(scan_format, workers)] = (result.render_s, size, t["write_cpu_s"] / n)
+                print(
+                    f"{scan_format:>6} {workers:>7} {n:>6} {result.render_s:>7.1f} "
+                    f"{result.scans_per_second:>8.1f} {1e3 * t['render_cpu_s'] / n:>9.1f} "
+                    f"{1e3 * t['write_cpu_s'] / n:>8.1f} {size / n:>11,.0f} "
+                    f"{size / result.n_points:>11.2f}"
+                )
+    csv_wall, csv_bytes, csv_write = measured[("csv", 2)]
+    npz_wall, npz_bytes, npz_write = measured[("npz", 2)]
+    print(
+        f"  npz / csv at 2 workers: {npz_bytes / csv_bytes:.3f}x the bytes, "
+        f"{npz_wall / csv_wall:.2f}x the wall time, {npz_write / csv_write:.2f}x the write CPU"
+    )
+    speed_up = measured[("npz", 1)][0] / npz_wall
+    print(f"  speed-up with 2 workers (npz): {speed_up:.2f}x (on {os.cpu_count()} cores)")
 
 
 def main() -> None:

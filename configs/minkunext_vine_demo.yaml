@@ -1,11 +1,12 @@
-# Demo size: a narrow MinkUNeXt-VINE trained for a few epochs on a simulated vineyard
-# (`vinelpr simulate --preset demo --out data/sim-demo`, then `vinelpr fuse data/sim-demo`).
+# Demo size: a narrow MinkUNeXt-VINE trained for a few epochs on the simulated vineyard
+# that `make demo` (`vinelpr demo`) leaves in runs/demo/data, already fused. For another
+# dataset: --set data.root=DIR (run `vinelpr fuse DIR` first for the fused sensor).
 # Minutes on a laptop CPU; everything not set here is the paper's default.
 run:
   name: minkunext_vine_demo
   threads: 2
 data:
-  root: data/sim-demo
+  root: runs/demo/data
 selection:
   sensor: fused
 model:

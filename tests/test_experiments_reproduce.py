@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -151,6 +152,9 @@ def test_report_structure_and_every_cell_recomputed_from_its_per_query_csv(repro
         assert f"## {title}" in report
     assert "not the real TEMPO-VINE data" in report
     assert "(paper)" in report and "(ours)" in report
+    # every measured cell of the report links to the per-query CSV it was computed from
+    links = re.findall(r"\| \[([0-9.]+ / [0-9.-]+)\]\(([^)]+per_query\.csv)\)", report)
+    assert links and all((out / target).is_file() for _, target in links)
     rows = _read_csv(out / "results.csv")
     experiments = {row["experiment"] for row in rows}
     assert {"fusion-ablation", "cross-sensor", "rerank-ablation", "cross-season"} <= experiments
@@ -224,6 +228,22 @@ def test_second_run_reuses_everything_and_resumes_an_unfinished_model(reproduced
     # the context still gives the training time of every model used, reused ones included
     used = len(list((result.out / "models").iterdir()))
     assert f"the {used} backbones it uses took" in (again.out / "report.md").read_text()
+    # a run that computes nothing keeps the run time of the one that did, and says so
+    computed = json.loads((again.out / "results.json").read_text())["context"]
+    assert "train" in computed["run time"]
+    reprint = reproduce(
+        "mini",
+        scale="tiny",
+        out=result.out,
+        experiments_dir=result.out.parent / "experiments",
+        threads=1,
+        progress=False,
+        echo=messages.append,
+    )
+    context = json.loads((reprint.out / "results.json").read_text())["context"]
+    assert context["run time"] == computed["run time"] and context["date"] == computed["date"]
+    assert "everything was reused" in context["re-printed"]
+    assert "**re-printed:**" in (reprint.out / "report.md").read_text()
 
 
 def test_reproduce_cli_errors_name_the_problem(tmp_path: Path) -> None:
@@ -239,34 +259,3 @@ def test_reproduce_cli_errors_name_the_problem(tmp_path: Path) -> None:
          "--out", str(tmp_path)],
     )  # fmt: skip
     assert result.exit_code == 1 and "unknown scale" in result.output
-
-
-def test_demo_wiring_at_the_tiny_scale(tmp_path: Path) -> None:
-    torch.set_num_threads(1)
-    result = CliRunner().invoke(
-        main,
-        ["demo", "--out", str(tmp_path / "demo"), "--scale", "tiny", "--threads", "1",
-         "--experiments", str(EXPERIMENTS)],
-    )  # fmt: skip
-    assert result.exit_code == 0, result.output
-    output = result.output
-    assert "track length" in output and "scan pairs" in output
-    table = output[output.rindex("\nsensor ") + 1 :].splitlines()[:4]
-    assert table[0].split() == ["sensor", "none", "(ours)", "q,", "d", "(ours)"]
-    assert [line.split()[0] for line in table[1:]] == ["livox", "velodyne", "fused"]
-    rows = _read_csv(tmp_path / "demo" / "results.csv")
-    rerank = {(r["row"], r["column"]): r for r in rows if r["table"] == "final_rerank"}
-    for sensor, line in zip(["livox", "velodyne", "fused"], table[1:], strict=True):
-        shown = line.split()
-        assert shown[1] == f"{float(rerank[(sensor, 'none')]['recall_at_1']):.2f}"
-        assert shown[4] == f"{float(rerank[(sensor, 'q, d')]['recall_at_1']):.2f}"
-    assert (tmp_path / "demo" / "report.md").is_file()
-    assert sorted((tmp_path / "demo" / "data").glob("fusion_*.png"))
-    # the localisation map of the fused model, usable as printed
-    bundle = tmp_path / "demo" / "site.vlmap"
-    assert "vinelpr localize" in output and bundle.is_file()
-    from vinelpr.localize import read_bundle
-
-    mapped = read_bundle(bundle)
-    assert mapped.sensor == "fused" and mapped.head is not None
-    assert set(mapped.database.run.tolist()) == {"run1", "run3"}

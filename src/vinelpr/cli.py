@@ -475,7 +475,10 @@ data_option = click.option(
     help="Dataset folder (default: the run's data.root).",
 )
 sensor_option = click.option(
-    "--sensor", default=None, help="Sensor to use (default: the run's selection.sensor)."
+    "--sensor",
+    default=None,
+    help="Sensor to use (default: the run's selection.sensor); with the demo's output "
+    "folder, also the model to use (runs/demo --sensor fused).",
 )
 device_option = click.option("--device", default="cpu", show_default=True)
 

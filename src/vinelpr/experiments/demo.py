@@ -6,23 +6,40 @@
 4. train MinkUNeXt-VINE on Livox, Velodyne and the fused cloud, and a (q, d)
    re-ranking head for each (the ``demo`` experiment of ``configs/experiments``);
 5. evaluate run2 against run1 + run3 per campaign, without and with re-ranking;
-6. print the sensor x re-ranking table and where the report is;
+6. print the sensor x re-ranking table, which epoch each model kept, and where the
+   report is;
 7. write a localisation map (``site.vlmap``: the fused model, its head and run1 + run3)
-   for ``vinelpr localize``.
+   for ``vinelpr localize``;
+8. leave readable names (``models/<sensor>`` -> the hashed run folder, and
+   ``rerank_q_d.pt`` beside its hashed head) and print the next commands with them.
 
-Everything is cached in the output folder, so a second run only re-prints.
+What it prints is also written to ``tables/`` (``demo.txt``, ``evaluate_<sensor>.txt``,
+``epochs.txt``), the files the README's copies are checked against. Everything is cached
+in the output folder, so a second run only re-prints.
 """
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from vinelpr.experiments.reproduce import ReproduceResult, reproduce, shown_path
 from vinelpr.experiments.workspace import Workspace
+from vinelpr.utils import atomic_write_text
 
-__all__ = ["DemoResult", "demo_table", "run_demo"]
+__all__ = ["DEMO_SENSORS", "DemoResult", "demo_table", "link_readable_names", "run_demo"]
+
+#: The sensors the demo trains a model for, in the order of its table.
+DEMO_SENSORS = ("livox", "velodyne", "fused")
+#: The re-ranking head the demo trains for each model.
+DEMO_HEAD_INPUTS = ("q", "d")
+TABLE_TITLE = (
+    "MinkUNeXt-VINE, run2 queries against run1 + run3, mean over campaigns\n"
+    "cells: R@1 / R@1% (percent), measured on the simulated vineyard"
+)
 
 Echo = Callable[[str], None]
 
@@ -47,16 +64,21 @@ class DemoResult:
     result: ReproduceResult
 
 
-def demo_table(result: ReproduceResult) -> str:
-    """The sensor x re-ranking table (R@1 / R@1%) of the demo experiment, as text."""
-    from vinelpr.experiments.report import format_result_table
+def _rerank_table(result: ReproduceResult):
     from vinelpr.experiments.tables import ResultTable
 
     for experiment in result.results:
         for table in experiment.tables:
             if isinstance(table, ResultTable) and table.key == "final_rerank":
-                return format_result_table(table, markdown=False)
+                return table
     raise LookupError("the demo experiment produced no re-ranking table")
+
+
+def demo_table(result: ReproduceResult) -> str:
+    """The sensor x re-ranking table (R@1 / R@1%) of the demo experiment, as text."""
+    from vinelpr.experiments.report import format_result_table
+
+    return format_result_table(_rerank_table(result), markdown=False)
 
 
 def run_demo(
@@ -75,6 +97,7 @@ def run_demo(
     from vinelpr.experiments.spec import load_common, load_experiment
     from vinelpr.utils import set_num_threads
 
+    started = time.perf_counter()
     set_num_threads(threads)
     spec = load_experiment("demo", experiments_dir)
     common = load_common(spec.folder)
@@ -114,22 +137,121 @@ def run_demo(
         command=f"vinelpr demo --out {out} --seed {seed}",
         echo=echo,
         workspace=ws,
+        started=started,
     )
+    tables = Path(out) / "tables"
     table = demo_table(result)
     echo("")
-    echo("MinkUNeXt-VINE, run2 queries against run1 + run3, mean over campaigns")
-    echo("cells: R@1 / R@1% (percent), measured on the simulated vineyard")
+    echo(TABLE_TITLE)
     echo(table)
+    atomic_write_text(tables / "demo.txt", f"{TABLE_TITLE}\n{table}\n")
+    _copy_evaluation_tables(result, tables)
     echo("")
-    echo(f"report: {result.report}")
+    epochs = _kept_epochs(ws)
+    echo("checkpoints used (best.pt, chosen on the validation zones of the training runs):")
+    for line in epochs:
+        echo(f"  {line}")
+    atomic_write_text(tables / "epochs.txt", "\n".join(epochs) + "\n")
+    echo("")
+    echo(f"report: {shown_path(result.report)}")
     bundle = _write_map(ws, root, Path(out) / "site.vlmap")
-    results_csv = Path(out) / "localize" / "results.csv"
-    echo(f"localisation map: {shown_path(bundle)}; try")
-    echo(
-        f"  vinelpr localize {shown_path(bundle)} --source {shown_path(_example_run(root))} "
-        f"--out {shown_path(results_csv)}"
-    )
+    names = link_readable_names(ws)
+    echo(f"localisation map: {shown_path(bundle)}")
+    echo("")
+    echo("next (the README's walkthrough continues from here):")
+    for command in _next_commands(Path(out), root, bundle, _example_run(root), names):
+        echo(f"  {command}")
     return DemoResult(table, result.report, bundle, result)
+
+
+def _copy_evaluation_tables(result: ReproduceResult, folder: Path) -> None:
+    """``evaluate_<sensor>.txt``: the table `vinelpr evaluate --rerank` prints for each
+    sensor's model with its head (copied from the evaluation the demo table was read from)."""
+    table = _rerank_table(result)
+    column = ", ".join(DEMO_HEAD_INPUTS)
+    for sensor in table.rows:
+        cell = table.cells.get((sensor, column))
+        source = None if cell is None else Path(cell.source).parent / "table.txt"
+        if source is not None and source.is_file():
+            atomic_write_text(folder / f"evaluate_{sensor}.txt", source.read_text("utf-8"))
+
+
+def _kept_epochs(ws: Workspace) -> list[str]:
+    """One line per sensor: which epoch its checkpoint holds and why."""
+    import json
+
+    from vinelpr.training.logbook import kept_epoch
+
+    lines = []
+    for sensor in DEMO_SENSORS:
+        run_dir = ws.model("minkunext_vine", sensor)
+        config = ws.training_config("minkunext_vine", sensor, None, "tempo_vine")
+        try:
+            rows = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
+            kept = kept_epoch(rows, config.train.early_stop_metric)
+        except (OSError, ValueError):
+            lines.append(f"{sensor:<9} (no readable metrics.json in {shown_path(run_dir)})")
+            continue
+        lines.append(f"{sensor:<9} {kept.describe()}")
+    return lines
+
+
+def link_readable_names(ws: Workspace) -> dict[str, Path]:
+    """``models/<sensor>`` links to each demo model's hashed run folder, and
+    ``rerank_q_d.pt`` (with its ``.sha256`` and ``.json``) beside the hashed head; returns
+    sensor -> readable run path (the hashed folder where links are not possible)."""
+    models_dir = ws.models_dir
+    names: dict[str, Path] = {}
+    for sensor in DEMO_SENSORS:
+        run_dir = ws.model("minkunext_vine", sensor)
+        head = ws.head(run_dir, list(DEMO_HEAD_INPUTS))
+        readable = "rerank_" + "_".join(DEMO_HEAD_INPUTS)
+        linked = _link(models_dir / sensor, Path(run_dir.name))
+        for target, link in (
+            (head.name, f"{readable}.pt"),
+            (head.name + ".sha256", f"{readable}.pt.sha256"),
+            (head.with_suffix(".json").name, f"{readable}.json"),
+        ):
+            if (run_dir / target).is_file():
+                _link(run_dir / link, Path(target))
+        names[sensor] = models_dir / sensor if linked else run_dir
+    return names
+
+
+def _link(link: Path, target: Path) -> bool:
+    """Point ``link`` at ``target`` (relative to the link's folder), replacing an older
+    link atomically; False where the file system has no symbolic links."""
+    if link.is_symlink() and os.readlink(link) == str(target):
+        return True
+    if link.exists() and not link.is_symlink():
+        return False  # a real file or folder of the user's: never replaced
+    temporary = link.with_name(f".{link.name}.link-{os.getpid()}")
+    try:
+        temporary.unlink(missing_ok=True)
+        temporary.symlink_to(target)
+        os.replace(temporary, link)
+    except OSError:
+        temporary.unlink(missing_ok=True)
+        return False
+    return True
+
+
+def _next_commands(
+    out: Path, data: Path, bundle: Path, run: Path, names: dict[str, Path]
+) -> list[str]:
+    """The walkthrough's commands with the demo's real paths."""
+    fused = shown_path(names.get("fused", out / "models" / "fused"))
+    results_csv = shown_path(out / "localize" / "results.csv")
+    default_data = Path("runs/demo/data").resolve()
+    retrain = "" if data.resolve() == default_data else f" --set data.root={shown_path(data)}"
+    return [
+        f"vinelpr evaluate {shown_path(out)} --sensor fused",
+        f"vinelpr evaluate {shown_path(out)} --sensor fused --rerank {fused}/rerank_q_d.pt",
+        f"vinelpr rerank train {fused} --inputs q,d,q-d",
+        f"vinelpr map info {shown_path(bundle)}",
+        f"vinelpr localize {shown_path(bundle)} --source {shown_path(run)} --out {results_csv}",
+        f"vinelpr train --config configs/minkunext_vine_demo.yaml{retrain}",
+    ]
 
 
 def _write_map(ws: Workspace, root: Path, target: Path) -> Path:

@@ -30,6 +30,7 @@ __all__ = [
     "load_run",
     "load_scans",
     "protocol_pairs",
+    "resolve_run_folder",
     "test_zone_centres",
     "train_run_rerank_head",
     "training_scans",
@@ -49,6 +50,30 @@ class LoadedRun:
     describer: object  # vinelpr.models.ModelDescriber
     #: the backbone's held-out validation zones ({"centres", "radius"}), None if unknown
     validation_zones: dict | None = None
+
+
+def resolve_run_folder(path: str | Path, sensor: str | None = None) -> Path:
+    """``path`` itself, unless it is a folder of named models such as the demo's output
+    (``models/<sensor>`` links to hashed run folders): then the model named ``sensor``."""
+    path = Path(path)
+    if not path.is_dir() or any((path / name).is_file() for name in ("best.pt", "last.pt")):
+        return path
+    models = path / "models"
+    named = sorted(
+        link.name
+        for link in (models.iterdir() if models.is_dir() else ())
+        if link.is_symlink() and link.is_dir()
+    )
+    if not named:
+        return path
+    if sensor is None:
+        raise ConfigError(
+            f"{path} holds the models {', '.join(named)}: choose one with --sensor "
+            f"(e.g. --sensor {named[-1]}), or give a run folder such as {models / named[-1]}"
+        )
+    if sensor not in named:
+        raise ConfigError(f"{path} has no model for sensor {sensor!r}; it has {', '.join(named)}")
+    return models / sensor
 
 
 def load_run(
@@ -277,8 +302,9 @@ def evaluate_run(
     force: bool = False,
 ):
     """Evaluate a run with the protocol; write JSON, CSV and plots; return the result.
-    The run folder is locked meanwhile (``force`` breaks a stale lock)."""
-    loaded = load_run(run_or_checkpoint, device)
+    The run folder is locked meanwhile (``force`` breaks a stale lock). A folder of named
+    models (the demo's output) takes the one of ``sensor``."""
+    loaded = load_run(resolve_run_folder(run_or_checkpoint, sensor), device)
     with lock_folder(loaded.run_dir, "run", force=force):
         return _evaluate(loaded, data_root, sensor, protocol, rerank_head, out_dir, device, echo)
 
@@ -338,7 +364,7 @@ def train_run_rerank_head(
     standard deviations of paired evidence), else by the head alone."""
     from vinelpr.rerank import RerankTrainConfig
 
-    loaded = load_run(run_or_checkpoint, device)
+    loaded = load_run(resolve_run_folder(run_or_checkpoint, sensor), device)
     name = "rerank_" + "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
     target = out or loaded.run_dir / f"{name}.pt"
     if out is not None:

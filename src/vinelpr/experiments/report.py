@@ -49,9 +49,20 @@ def _pair(a: float | None, b: float | None) -> str:
     return f"{one(a)} / {one(b)}"
 
 
-def format_result_table(table: ResultTable, markdown: bool = True) -> str:
+def _linked(text: str, cell: Any, base: Path | None) -> str:
+    """``text`` as a markdown link to the cell's per-query CSV (relative to ``base``)."""
+    if base is None or text == "-":
+        return text
+    source = Path(cell.to_dict(base)["source"]).as_posix()
+    return f"[{text}]({source})"
+
+
+def format_result_table(
+    table: ResultTable, markdown: bool = True, link_base: Path | None = None
+) -> str:
     """The table with ``ours R@1 / R@1%`` and ``paper R@1 / R@1%`` per column (markdown,
-    or aligned plain text with ``markdown=False``)."""
+    or aligned plain text with ``markdown=False``). With ``link_base`` (markdown), each
+    measured cell links to the per-query CSV it was computed from, relative to it."""
     has_paper = any(c.paper_recall_at_1 is not None for c in table.cells.values())
     header = [table.row_header]
     for column in table.columns:
@@ -63,7 +74,8 @@ def format_result_table(table: ResultTable, markdown: bool = True) -> str:
         line = [row]
         for column in table.columns:
             cell = table.cells.get((row, column))
-            line.append(_pair(cell.recall_at_1, cell.recall_at_1pct) if cell else "-")
+            ours = _pair(cell.recall_at_1, cell.recall_at_1pct) if cell else "-"
+            line.append(_linked(ours, cell, link_base if markdown else None))
             if has_paper:
                 paper = _pair(cell.paper_recall_at_1, cell.paper_recall_at_1pct) if cell else "-"
                 line.append(paper)
@@ -167,7 +179,7 @@ def write_report(
         "Cells read `R@1 / R@1%` (percent). *ours* columns are measured by this run; "
         "*paper* columns quote the MinkUNeXt-VINE++ paper (TEMPO-VINE / BLT) and are never "
         "computed. Every measured cell links to the per-query CSV it was computed from "
-        "(`results.csv`, column `source`).",
+        "(also in `results.csv`, column `source`).",
         "",
     ]
     csv_rows: list[list[Any]] = []
@@ -180,7 +192,7 @@ def write_report(
         for table in result.tables:
             lines += [f"**{table.title}**", ""]
             if isinstance(table, ResultTable):
-                lines.append(format_result_table(table))
+                lines.append(format_result_table(table, link_base=out))
             else:
                 lines.append(_format_value_table(table))
             lines += [""] + [f"_{note}_" for note in table.notes] + [""]

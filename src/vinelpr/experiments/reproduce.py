@@ -7,7 +7,9 @@ their inputs, and the report is rewritten from them at the end of every run.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import platform
 import subprocess
 import time
@@ -51,8 +53,6 @@ def _commit(folder: Path) -> str:
 
 
 def _machine(threads: int) -> str:
-    import os
-
     import torch
 
     cores = os.cpu_count() or 0
@@ -64,14 +64,15 @@ def _machine(threads: int) -> str:
 
 
 def shown_path(path: Path | str | None) -> str:
-    """A path as the report shows it: relative to the working folder when inside it."""
+    """A path as the report shows it: relative to the working folder when inside it
+    (symbolic links are kept, so a readable link is shown as itself)."""
     if path is None:
         return "-"
-    resolved = Path(path).resolve()
+    absolute = Path(os.path.abspath(path))
     try:
-        return str(resolved.relative_to(Path.cwd().resolve()))
+        return str(absolute.relative_to(Path(os.path.abspath(os.getcwd()))))
     except ValueError:
-        return str(resolved)
+        return str(absolute)
 
 
 def _data_origin(ws: Workspace, given: dict[str, Path | None], kinds: set[str]) -> str:
@@ -110,6 +111,27 @@ def _training_time(ws: Workspace) -> str:
     )
 
 
+def _run_time(ws: Workspace, seconds: float) -> str:
+    """``12 min 3 s in this run (simulate 1 min 50 s, fuse 20 s, ...)`` plus training."""
+    timings = ", ".join(f"{k} {_format_seconds(v)}" for k, v in ws.timings.items())
+    return (
+        f"{_format_seconds(seconds)} in this run ({timings or 'everything reused'})"
+        + _training_time(ws)
+    )
+
+
+def _earlier_context(out: Path) -> dict[str, str]:
+    """The context of the report a previous run wrote into ``out`` (empty if none)."""
+    try:
+        document = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    context = document.get("context") if isinstance(document, dict) else None
+    if not isinstance(context, dict):
+        return {}
+    return {str(k): str(v) for k, v in context.items()}
+
+
 def reproduce(
     experiment: str | Path,
     *,
@@ -126,6 +148,7 @@ def reproduce(
     command: str = "",
     echo: Echo = print,
     workspace: Workspace | None = None,
+    started: float | None = None,
 ) -> ReproduceResult:
     """Run an experiment (or a suite such as ``all``) and write its report.
 
@@ -135,10 +158,12 @@ def reproduce(
     ``device``: where scans are described and heads trained (training follows each
     config's ``train.device``, ``auto`` by default).
     ``workspace``: continue in an existing one (its folders, data and scale are used).
+    ``started``: the ``time.perf_counter()`` at which the caller's work began (the run
+    time then includes what it did in the workspace before, e.g. the demo's fusion).
     """
     from vinelpr.utils import set_num_threads
 
-    start = time.perf_counter()
+    start = time.perf_counter() if started is None else started
     set_num_threads(threads)
     spec = load_experiment(experiment, experiments_dir)
     common = load_common(spec.folder)
@@ -170,17 +195,27 @@ def reproduce(
         took = _format_seconds(time.perf_counter() - began)
         echo(f"[{index}/{len(specs)}] {item.name} done in {took}")
     seconds = time.perf_counter() - start
-    timings = ", ".join(f"{k} {_format_seconds(v)}" for k, v in ws.timings.items())
     context = {
         "command": f"`{command}`" if command else f"reproduce {spec.name} --scale {scale}",
         "commit": _commit(spec.folder),
         "machine": _machine(threads),
         "scale": scale,
         "data": _data_origin(ws, given, {s.dataset for s in specs}),
-        "run time": f"{_format_seconds(seconds)} in this run ({timings or 'everything reused'})"
-        + _training_time(ws),
+        "run time": _run_time(ws, seconds),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
     }
+    if not ws.timings:
+        # nothing was computed: keep the time and date of the run that computed the
+        # results, and say that this one only re-printed them
+        earlier = _earlier_context(ws.out)
+        if earlier.get("run time") and earlier.get("date"):
+            context["re-printed"] = (
+                f"{context['date']} at commit {context['commit']} in "
+                f"{_format_seconds(seconds)}: everything was reused, so commit, run time "
+                "and date are those of the run that computed the results"
+            )
+            for key in ("commit", "run time", "date"):
+                context[key] = earlier.get(key, context[key])
     report = write_report(results, ws.out, title=f"vinelpr results: {spec.title}", context=context)
     echo(f"report: {report}")
     return ReproduceResult(report, ws.out, results, seconds, dict(ws.timings))

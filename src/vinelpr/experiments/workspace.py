@@ -189,9 +189,9 @@ class Workspace:
             pictures=True,
             echo=None,
         )
-        if report.written:
+        if report.written:  # a run that only checked the fused files computed nothing
             self.echo(str(report))
-        self._time("fuse", start)
+            self._time("fuse", start)
 
     def _time(self, stage: str, start: float) -> None:
         self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - start

@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 
 from vinelpr.retrieval.results import EvaluationResult
+from vinelpr.utils import atomic_write_text
 
 __all__ = ["save_evaluation"]
 
@@ -18,13 +19,15 @@ def _slug(name: str) -> str:
 def save_evaluation(
     result: EvaluationResult, out_dir: str | os.PathLike[str], plots: bool = True
 ) -> dict[str, Path]:
-    """Write ``evaluation.json``, ``per_query.csv`` and (with ``plots``) ``recall.png`` and
-    one ``trajectory_<pair>.png`` per pair into ``out_dir``; returns name -> path."""
+    """Write ``evaluation.json``, ``per_query.csv``, ``table.txt`` (the table `vinelpr
+    evaluate` prints) and (with ``plots``) ``recall.png`` and one ``trajectory_<pair>.png``
+    per pair into ``out_dir``; returns name -> path."""
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     written = {
         "json": result.to_json(folder / "evaluation.json"),
         "csv": result.to_csv(folder / "per_query.csv"),
+        "table": atomic_write_text(folder / "table.txt", result.table() + "\n"),
     }
     if plots:
         from vinelpr.viz.recall import plot_evaluation_recall

@@ -10,12 +10,13 @@ import io
 import json
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from vinelpr.utils import atomic_write_bytes, atomic_write_text
 
-__all__ = ["CURVES_FILE", "MetricsLog", "plot_learning_curves"]
+__all__ = ["CURVES_FILE", "KeptEpoch", "MetricsLog", "kept_epoch", "plot_learning_curves"]
 
 CURVES_FILE = "learning_curves.png"
 
@@ -24,6 +25,59 @@ def _clean(value: Any) -> Any:
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+_METRIC_NAMES = {"recall_at_1": "R@1", "recall_at_1pct": "R@1%"}
+
+
+@dataclass(frozen=True)
+class KeptEpoch:
+    """Which epoch a run's ``best.pt`` holds, and why (from its metrics history)."""
+
+    epoch: int
+    epochs_trained: int
+    metric: str
+    value: float | None
+    """Validation score of the kept epoch (None without validation)."""
+    last_value: float | None
+    untrained_value: float | None
+
+    def describe(self) -> str:
+        """``kept epoch 1 of 3: highest validation R@1 (61.80 %; last epoch 49.87 %, ...)``."""
+        name = _METRIC_NAMES.get(self.metric, self.metric)
+        head = f"kept epoch {self.epoch} of {self.epochs_trained}"
+        if self.value is None:
+            return f"{head} (the last; no validation)"
+        scores = [f"{self.value:.2f} %"]
+        if self.epoch != self.epochs_trained and self.last_value is not None:
+            scores.append(f"last epoch {self.last_value:.2f} %")
+        if self.untrained_value is not None:
+            scores.append(f"untrained {self.untrained_value:.2f} %")
+        return f"{head}: highest validation {name} ({'; '.join(scores)})"
+
+
+def kept_epoch(rows: Sequence[dict[str, Any]], metric: str = "recall_at_1") -> KeptEpoch:
+    """The epoch training kept as best, as the trainer chooses it: the first epoch with the
+    highest finite validation ``metric``; the last epoch when nothing was validated."""
+    key = f"val_{metric}"
+
+    def score(row: dict[str, Any]) -> float | None:
+        value = row.get(key)
+        return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+    trained = [row for row in rows if int(row.get("epoch", 0)) >= 1]
+    untrained = next((score(row) for row in rows if int(row.get("epoch", 0)) == 0), None)
+    if not trained:
+        raise ValueError("the metrics history holds no trained epoch")
+    scored = [(score(row), int(row["epoch"])) for row in trained if score(row) is not None]
+    last_epoch = int(trained[-1]["epoch"])
+    if not scored:
+        return KeptEpoch(last_epoch, last_epoch, metric, None, None, untrained)
+    best_value, best_epoch = scored[0]
+    for value, epoch in scored[1:]:
+        if value is not None and best_value is not None and value > best_value:
+            best_value, best_epoch = value, epoch
+    return KeptEpoch(best_epoch, last_epoch, metric, best_value, scored[-1][0], untrained)
 
 
 class MetricsLog:
