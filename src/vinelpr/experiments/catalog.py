@@ -18,8 +18,9 @@ from vinelpr.experiments.paper import paper_value
 from vinelpr.experiments.spec import ExperimentSpec
 from vinelpr.experiments.tables import Cell, Figure, ResultTable, ValueTable
 from vinelpr.experiments.workspace import EvalRecord, Workspace
+from vinelpr.viz.recall import NO_RERANK, RecallCurve
 
-__all__ = ["EXPERIMENTS", "ExperimentResult", "inputs_label", "run_experiment"]
+__all__ = ["EXPERIMENTS", "CurveSet", "ExperimentResult", "inputs_label", "run_experiment"]
 
 VINE = "minkunext_vine"
 SCANCONTEXT_LABEL = "Scan Context (handcrafted)"
@@ -27,12 +28,21 @@ VINE_PP_LABEL = "MinkUNeXt-VINE++ (fusion + re-ranking)"
 
 
 @dataclass
+class CurveSet:
+    """The Recall@N curves of one figure: its title, the report's caption, the curves."""
+
+    title: str
+    caption: str
+    curves: list[RecallCurve] = field(default_factory=list)
+
+
+@dataclass
 class ExperimentResult:
-    """What one experiment measured."""
+    """What one experiment measured (``curves``: figure key -> its curves)."""
 
     spec: ExperimentSpec
     tables: list[ResultTable | ValueTable] = field(default_factory=list)
-    curves: dict[str, dict[str, list[float]]] = field(default_factory=dict)
+    curves: dict[str, CurveSet] = field(default_factory=dict)
     heatmaps: list[str] = field(default_factory=list)
     figures: list[Figure] = field(default_factory=list)
     sources: list[tuple[Path, str]] = field(default_factory=list)
@@ -89,12 +99,30 @@ def _fusion_claim(table: ResultTable, label: str, sensors: Sequence[str]) -> str
     )
 
 
-def _rerank_curves(records: dict[str, EvalRecord]) -> dict[str, list[float]]:
-    """Recall@N curves of a re-ranking row: ``none`` and every head that re-ranked."""
-    curves = {"none": records["none"].curve}
+def _protocol_text(spec: ExperimentSpec) -> str:
+    """How the test campaigns (or sessions) are queried and combined into one curve."""
+    if spec.protocol == "zones":
+        return "each session's test-zone scans vs the other sessions', mean over sessions"
+    return "run2 queries vs run1 + run3, mean over campaigns"
+
+
+def _curve_set(spec: ExperimentSpec, subject: str, shows: str) -> CurveSet:
+    """Title ``<experiment>: <subject>`` over the protocol line; caption from ``shows``."""
+    protocol = _protocol_text(spec)
+    return CurveSet(
+        title=f"{spec.title}: {subject}\n{protocol}",
+        caption=f"Recall@N (N = 1..25), {shows}; {protocol}",
+    )
+
+
+def _rerank_curves(
+    records: dict[str, EvalRecord], sensor: str, method: str = ""
+) -> list[RecallCurve]:
+    """Recall@N curves of a re-ranking row: no re-ranking and every head that re-ranked."""
+    curves = [RecallCurve(records["none"].curve, sensor=sensor, method=method)]
     for name, record in records.items():
-        if record.rerank_curve is not None:
-            curves[name] = record.rerank_curve
+        if name != NO_RERANK and record.rerank_curve is not None:
+            curves.append(RecallCurve(record.rerank_curve, sensor, rerank=name, method=method))
     return curves
 
 
@@ -105,7 +133,11 @@ def fusion_ablation(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
     """Every method on each sensor configuration (METHOD.md section 7, flowering)."""
     result = ExperimentResult(spec)
     table = ResultTable("fusion_ablation", spec.title, "method", list(spec.sensors))
-    curves: dict[str, list[float]] = {}
+    stages = _stage_tag(spec.stages)
+    curves = _curve_set(
+        spec, f"Recall@N of {_label(ws, VINE)} per sensor ({stages})",
+        f"{_label(ws, VINE)} on each sensor configuration (colour), no re-ranking, {stages}",
+    )  # fmt: skip
     for method in spec.methods:
         label = _label(ws, method)
         for sensor in spec.sensors:
@@ -116,7 +148,7 @@ def fusion_ablation(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
             )  # fmt: skip
             table.add(label, sensor, _cell(record, "fusion_ablation", label, sensor, False))
             if method == VINE:
-                curves[f"{label} {sensor}"] = record.curve
+                curves.curves.append(RecallCurve(record.curve, sensor, method=label))
                 if sensor == "fused":
                     result.sources.append((record.folder, f"{label}, fused"))
         claim = _fusion_claim(table, label, spec.sensors)
@@ -230,7 +262,13 @@ def rerank_ablation(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
             row = f"{stage} / {sensor}"
             records = _rerank_rows(ws, spec, table, "rerank_ablation", row, run, sensor, [stage])
             if sensor == "fused":
-                result.curves[f"rerank_{stage}_fused"] = _rerank_curves(records)
+                curves = _curve_set(
+                    spec, f"{stage}, fused",
+                    f"{_label(ws, VINE)} on the fused cloud, {stage}, without re-ranking "
+                    "(solid) and with each head input set (dashes)",
+                )  # fmt: skip
+                curves.curves = _rerank_curves(records, sensor, _label(ws, VINE))
+                result.curves[f"rerank_{stage}_fused"] = curves
     table.notes.append(
         "each row: MinkUNeXt-VINE trained on that stage and sensor; heads mined on its "
         "training scans (on every stage's training runs where the stage has one run)"
@@ -248,6 +286,11 @@ def blt_rerank(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
     result = ExperimentResult(spec)
     columns = ["none", *(inputs_label(i) for i in spec.rerank_inputs)]
     table = ResultTable("blt_rerank", spec.title, "method", columns)
+    curves = _curve_set(
+        spec, "Recall@N without and with re-ranking",
+        f"{', '.join(_label(ws, m) for m in spec.methods)} on {', '.join(spec.sensors)}, "
+        "without re-ranking (solid) and with each head input set (dashes)",
+    )  # fmt: skip
     for method in spec.methods:
         for sensor in spec.sensors:
             run = ws.model(method, sensor, spec.stages, dataset=spec.dataset)
@@ -257,7 +300,9 @@ def blt_rerank(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
                 dataset=spec.dataset, protocol=spec.protocol,
             )  # fmt: skip
             result.sources.append((records["none"].folder, f"{row}, {sensor}, BLT zones"))
-            result.curves["blt_recall"] = _rerank_curves(records)
+            curves.curves += _rerank_curves(records, sensor, row)
+    if curves.curves:
+        result.curves["blt_recall"] = curves
     table.notes.append(f"sensor {', '.join(spec.sensors)}; test zones of the BLT protocol")
     result.tables.append(table)
     _rerank_claims(result, table)
@@ -314,7 +359,13 @@ def final(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
         "final_rerank", "MinkUNeXt-VINE without and with re-ranking (all stages)", "sensor",
         ["none", *(inputs_label(i) for i in spec.rerank_inputs)],
     )  # fmt: skip
-    curves: dict[str, list[float]] = {}
+    heads = inputs_label(spec.rerank_inputs[0]) if spec.rerank_inputs else ""
+    curves = _curve_set(
+        spec, f"Recall@N ({_stage_tag(spec.stages)})",
+        f"{_label(ws, VINE)} per sensor (colour), without re-ranking (solid)"
+        + (f" and with the ({heads}) head (dashed)" if heads else "")
+        + f", {_stage_tag(spec.stages)}",
+    )  # fmt: skip
     for method in spec.methods:
         label = _label(ws, method)
         sensors = spec.sensors if method == VINE else [s for s in spec.sensors if s != "fused"]
@@ -324,9 +375,11 @@ def final(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
                 records = _rerank_rows(ws, spec, rerank, "final", sensor, run, sensor, spec.stages)
                 record = records["none"]
                 best = records[inputs_label(spec.rerank_inputs[0])]
-                curves[f"{label} {sensor}"] = record.curve
+                curves.curves.append(RecallCurve(record.curve, sensor, method=label))
                 if best.rerank_curve is not None:
-                    curves[f"{label} {sensor} + re-ranking"] = best.rerank_curve
+                    curves.curves.append(
+                        RecallCurve(best.rerank_curve, sensor, rerank=heads, method=label)
+                    )
                 if sensor == "fused":
                     table.add(
                         VINE_PP_LABEL, sensor, _cell(best, "final", VINE_PP_LABEL, sensor, True)

@@ -114,11 +114,12 @@ def _figures(result: ExperimentResult, folder: Path) -> list[tuple[str, str]]:
 
     name = slug(result.spec.name)
     out: list[tuple[str, str]] = []
-    for key, curves in result.curves.items():
-        usable = {k: v for k, v in curves.items() if v and np.isfinite(v).any()}
+    for key, curve_set in result.curves.items():
+        usable = [c for c in curve_set.curves if len(c.values) and np.isfinite(c.array()).any()]
         if usable:
-            path = plot_recall_curves(usable, folder / f"{name}_{slug(key)}.png", title=key)
-            out.append((path.name, f"Recall@N, {key.replace('_', ' ')}"))
+            target = folder / f"{name}_{slug(key)}.png"
+            path = plot_recall_curves(usable, target, title=curve_set.title)
+            out.append((path.name, curve_set.caption))
     for key in result.heatmaps:
         table = next(t for t in result.tables if isinstance(t, ResultTable) and t.key == key)
         rows, columns = table.rows, table.columns
