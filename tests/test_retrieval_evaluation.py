@@ -252,3 +252,19 @@ def test_table_json_csv_and_plots(manifest, descriptors, tmp_path):
     for key in ("recall", "trajectory:campaign 01", "trajectory:campaign 05"):
         assert written[key].stat().st_size > 1000
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_evaluation_plots_know_sensor_head_and_zone(manifest, descriptors, tmp_path):
+    from vinelpr.retrieval.report import manifest_zone
+    from vinelpr.viz.recall import evaluation_recall_curves
+
+    pairs = tempo_vine_test_pairs(manifest)
+    result = evaluate_protocol(manifest, descriptors, pairs, max_n=25, rerank_head=RerankHead(32))
+    curves = evaluation_recall_curves(result, sensor="fused")
+    assert [c.thin for c in curves] == [True, True, False, False]
+    assert [c.sensor for c in curves] == ["", "", "fused", "fused"]
+    assert curves[2].rerank == "none" and curves[3].rerank == "q, d"  # from rerank_info
+    assert "mean of 2 pairs, 160 queries" in curves[2].label
+    assert manifest_zone(manifest) == "32N"
+    written = save_evaluation(result, tmp_path, zone="32N", sensor="fused", subject="model m")
+    assert written["recall"].is_file() and written["trajectory:campaign 05"].is_file()

@@ -11,6 +11,7 @@ matplotlib.use("Agg")  # before pyplot: the figures are drawn off screen, as in 
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from matplotlib.collections import LineCollection
 from matplotlib.colors import to_hex
 
 from vinelpr.viz.recall import (
@@ -22,9 +23,11 @@ from vinelpr.viz.recall import (
     recall_ylim,
     rerank_key,
 )
+from vinelpr.viz.trajectory import _trajectory_figure, map_frame
 
 SENSORS = ("livox", "velodyne", "fused")
 HEADS = ("q, d", "q, d, q*d", "q, d, q-d", "q, d, q*d, q-d")
+EASTING, NORTHING = 405_120.4, 5_012_340.7
 
 
 @pytest.fixture(autouse=True)
@@ -131,3 +134,78 @@ def test_report_recall_figure_names_experiment_and_protocol(
     assert curve_set.title.startswith(f"{title}: Recall@N (all stages)\n")
     assert combined in curve_set.title and combined in curve_set.caption
     assert "final_recall" not in curve_set.caption + curve_set.title
+
+
+# -- trajectory maps --------------------------------------------------------------------
+
+
+def _lane(n: int = 40, offset: float = 0.0) -> np.ndarray:
+    """A 78 m north-south row, ``offset`` m east of (EASTING, NORTHING)."""
+    return np.column_stack([np.full(n, EASTING + offset), NORTHING + 2.0 * np.arange(n)])
+
+
+def test_map_frame_names_its_origin_and_is_tight() -> None:
+    database = np.concatenate([_lane(), _lane(offset=30.0)])
+    frame = map_frame(database, _lane(offset=0.5), zone="32N")
+    assert frame.origin == (405_120.0, 5_012_340.0)
+    east, north = frame.labels()
+    assert "east of E 405,120 m" in east and "UTM 32N" in east
+    assert "north of N 5,012,340 m" in north and "UTM 32N" in north
+    # data 30.x m wide, 78 m tall: a few metres of margin, no more
+    assert -4.0 < frame.xlim[0] < 0.0 and 30.9 < frame.xlim[1] < 35.0
+    assert -4.0 < frame.ylim[0] < 0.7 and 78.7 < frame.ylim[1] < 83.0
+    assert "local frame" in map_frame(database).labels()[0]
+
+
+def test_map_frame_widens_a_thin_strip_about_its_centre() -> None:
+    frame = map_frame(_lane(200), zone="32N")
+    width, height = np.diff(frame.xlim)[0], np.diff(frame.ylim)[0]
+    assert height / width == pytest.approx(3.0)
+    assert np.mean(frame.xlim) == pytest.approx(EASTING - 405_120.0)
+
+
+def test_retrieval_map_is_tight_in_metres_with_a_legend_for_the_lines() -> None:
+    queries = _lane(offset=0.5)
+    correct = np.arange(40) % 4 != 0
+    top1 = queries + np.where(correct[:, None], 0.0, [30.0, 0.0])  # wrong: a row east
+    top1[0] = np.nan  # no candidate
+    figure = _trajectory_figure(
+        queries, correct, database_xy=_lane(), top1_xy=top1, zone="32N", title="campaign 05"
+    )
+    axes = figure.axes[0]
+    assert "east of E 405,120 m" in axes.get_xlabel() and "UTM 32N" in axes.get_xlabel()
+    xlow, xhigh = axes.get_xlim()
+    ylow, yhigh = axes.get_ylim()
+    assert (xlow, xhigh) == pytest.approx(map_frame(_lane(), queries, top1[~correct]).xlim)
+    assert -4.0 < xlow < 0.0 and 30.9 < xhigh < 35.0 and -4.0 < ylow < 0.0 < 78.0 < yhigh < 82.0
+    links = [c for c in axes.collections if isinstance(c, LineCollection)]
+    assert len(links) == 1 and len(links[0].get_segments()) == (~correct).sum() - 1
+    texts = [t.get_text() for t in figure.legends[0].get_texts()]
+    assert "line: wrong query to the place retrieved (9)" in texts
+    assert "query, top-1 correct: 30" in texts and "query, top-1 wrong: 10" in texts
+    assert "campaign 05" in axes.get_title() and "75.0% of 40 queries" in axes.get_title()
+
+
+def test_localisation_map_draws_estimates_joined_to_the_true_positions() -> None:
+    truth = _lane(20, offset=1.0)
+    estimates = truth + np.array([[0.5, 1.0]] * 15 + [[12.0, 30.0]] * 5)
+    correct = np.linalg.norm(estimates - truth, axis=1) <= 5.0
+    figure = _trajectory_figure(
+        truth, correct, database_xy=_lane(), estimate_xy=estimates, zone="32N",
+        score="success (estimate within 5 m)",
+    )  # fmt: skip
+    axes = figure.axes[0]
+    origin = np.array([405_120.0, 5_012_340.0])
+    drawn = [c for c in axes.collections if c.get_label().startswith("estimated position")]
+    assert len(drawn) == 1
+    np.testing.assert_allclose(drawn[0].get_offsets(), estimates - origin)
+    links = [c for c in axes.collections if isinstance(c, LineCollection)]
+    assert len(links) == 1
+    segments = np.array(links[0].get_segments())
+    np.testing.assert_allclose(segments[:, 0], truth - origin)
+    np.testing.assert_allclose(segments[:, 1], estimates - origin)
+    texts = [t.get_text() for t in figure.legends[0].get_texts()]
+    assert "line: GPS position to its estimate (20)" in texts
+    assert "estimated position: 20" in texts and "GPS position, estimate wrong: 5" in texts
+    assert axes.get_xlim()[1] > (estimates - origin)[:, 0].max()  # estimates inside the map
+    assert "success (estimate within 5 m) 75.0%" in axes.get_title()

@@ -295,6 +295,7 @@ def _evaluate(
 ):
     from vinelpr.rerank import load_head
     from vinelpr.retrieval import evaluate_protocol, save_evaluation
+    from vinelpr.retrieval.report import manifest_zone
 
     manifest = load_scans(loaded.config, data_root, sensor)
     pairs = protocol_pairs(loaded.config, manifest, protocol)
@@ -302,7 +303,11 @@ def _evaluate(
     head = load_head(rerank_head, device) if rerank_head is not None else None
     result = evaluate_protocol(manifest, descriptors, pairs, rerank_head=head)
     target = out_dir or loaded.run_dir / ("evaluation_rerank" if head else "evaluation")
-    save_evaluation(result, target)
+    sensor_name = sensor or str(loaded.config.selection.sensor)
+    save_evaluation(
+        result, target, zone=manifest_zone(manifest), sensor=sensor_name,
+        subject=f"model {loaded.run_dir.name}, {sensor_name}",
+    )  # fmt: skip
     echo(result.table())
     echo(f"written to {target}")
     return result

@@ -143,7 +143,11 @@ def _figures(result: ExperimentResult, folder: Path) -> list[tuple[str, str]]:
             shutil.copyfile(picture, target)
             pair = picture.stem.removeprefix("trajectory_").replace("_", " ")
             out.append(
-                (target.name, f"Top-1 matches, {caption}, {pair} (green correct, red wrong)")
+                (
+                    target.name,
+                    f"Top-1 matches of the {pair} queries, {caption} (green: correct, red: "
+                    "wrong, with a line to the place retrieved; grey: database)",
+                )
             )
     return out
 

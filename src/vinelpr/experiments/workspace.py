@@ -321,6 +321,7 @@ class Workspace:
         from vinelpr.experiments.evaluate import describe_cached, load_run, protocol_pairs
         from vinelpr.rerank import load_head
         from vinelpr.retrieval import evaluate_protocol, save_evaluation
+        from vinelpr.retrieval.report import manifest_zone
 
         self.dataset_root(dataset, need_fused=sensor == "fused")
         checkpoint = run_dir / "best.pt" if (run_dir / "best.pt").is_file() else run_dir / "last.pt"
@@ -343,7 +344,10 @@ class Workspace:
         pairs = protocol_pairs(loaded.config, manifest, protocol, stages, map_transfer)
         rerank = load_head(head, self.device) if head is not None else None
         result = evaluate_protocol(manifest, descriptors, pairs, rerank_head=rerank)
-        save_evaluation(result, folder)
+        save_evaluation(
+            result, folder, zone=manifest_zone(manifest), sensor=sensor,
+            subject=f"model {run_dir.name}, {sensor}",
+        )  # fmt: skip
         atomic_write_text(folder / "key.json", json.dumps(key, indent=2) + "\n")
         self._time("evaluate", start)
         return EvalRecord.from_folder(label, folder)
@@ -377,7 +381,7 @@ class Workspace:
             return EvalRecord.from_folder(label, folder)
         start = time.perf_counter()
         result = evaluate_scancontext(config, sensor, stages, protocol)
-        save_evaluation(result, folder)
+        save_evaluation(result, folder, sensor=sensor, subject=f"Scan Context, {sensor}")
         atomic_write_text(folder / "key.json", json.dumps(key, indent=2) + "\n")
         self._time("evaluate", start)
         return EvalRecord.from_folder(label, folder)

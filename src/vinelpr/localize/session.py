@@ -259,8 +259,10 @@ def _write_outputs(result: LocalizationRun, localizer: Localizer, out: Path, plo
                 stem.with_name(stem.name + "_trajectory.png"),
                 evaluated=scores.has_true_match[with_gps],
                 database_xy=map_xy,
-                top1_xy=estimates[with_gps],
-                title="localisation: estimate vs GPS",
+                estimate_xy=estimates[with_gps],
+                zone=localizer.database.zone,
+                title=f"localisation of {int(with_gps.sum())} scans: estimate (x) vs GPS",
+                score=f"success (estimate within {SUCCESS_RADIUS:g} m)",
             )
     result.outputs["summary"] = atomic_write_text(
         stem.with_name(stem.name + "_summary.json"),

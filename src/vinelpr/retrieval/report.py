@@ -5,21 +5,37 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 from vinelpr.retrieval.results import EvaluationResult
 
-__all__ = ["save_evaluation"]
+__all__ = ["manifest_zone", "save_evaluation"]
 
 
 def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "pair"
 
 
+def manifest_zone(manifest: Any) -> str:
+    """The one UTM zone of a manifest's scans; "" for local coordinates or several zones."""
+    zones = [str(z) for z in manifest.unique("zone").tolist() if z]
+    return zones[0] if len(zones) == 1 else ""
+
+
 def save_evaluation(
-    result: EvaluationResult, out_dir: str | os.PathLike[str], plots: bool = True
+    result: EvaluationResult,
+    out_dir: str | os.PathLike[str],
+    plots: bool = True,
+    *,
+    zone: str = "",
+    sensor: str = "",
+    subject: str = "",
 ) -> dict[str, Path]:
     """Write ``evaluation.json``, ``per_query.csv`` and (with ``plots``) ``recall.png`` and
-    one ``trajectory_<pair>.png`` per pair into ``out_dir``; returns name -> path."""
+    one ``trajectory_<pair>.png`` per pair into ``out_dir``; returns name -> path.
+
+    ``zone`` (UTM) is named on the maps, ``sensor`` colours the mean recall curves and
+    ``subject`` (model and data) heads the recall plot."""
     folder = Path(out_dir)
     folder.mkdir(parents=True, exist_ok=True)
     written = {
@@ -30,7 +46,9 @@ def save_evaluation(
         from vinelpr.viz.recall import plot_evaluation_recall
         from vinelpr.viz.trajectory import plot_pair_trajectory
 
-        written["recall"] = plot_evaluation_recall(result, folder / "recall.png")
+        written["recall"] = plot_evaluation_recall(
+            result, folder / "recall.png", sensor=sensor, subject=subject
+        )
         seen: set[str] = set()
         for pair in result.pairs:
             slug = _slug(pair.name)
@@ -38,6 +56,6 @@ def save_evaluation(
                 slug += "_"
             seen.add(slug)
             written[f"trajectory:{pair.name}"] = plot_pair_trajectory(
-                pair, folder / f"trajectory_{slug}.png"
+                pair, folder / f"trajectory_{slug}.png", zone=zone
             )
     return written
