@@ -14,6 +14,7 @@ import pytest
 from matplotlib.collections import LineCollection
 from matplotlib.colors import to_hex
 
+from vinelpr.viz.clouds import _fused_cloud_figure, plot_fused_cloud
 from vinelpr.viz.recall import (
     NO_RERANK,
     RecallCurve,
@@ -209,3 +210,21 @@ def test_localisation_map_draws_estimates_joined_to_the_true_positions() -> None
     assert "estimated position: 20" in texts and "GPS position, estimate wrong: 5" in texts
     assert axes.get_xlim()[1] > (estimates - origin)[:, 0].max()  # estimates inside the map
     assert "success (estimate within 5 m) 75.0%" in axes.get_title()
+
+
+# -- fused clouds -----------------------------------------------------------------------
+
+
+def test_fused_cloud_has_a_legend_with_counts_in_each_view(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-30, 30, (500, 3))
+    source = (np.linalg.norm(points[:, :2], axis=1) >= 10.0).astype(np.uint8)
+    counts = np.bincount(source)
+    figure = _fused_cloud_figure(points, source, split_ranges=(10.0,), title="fused scan")
+    top, side = figure.axes
+    for axes in (top, side):
+        texts = [t.get_text() for t in axes.get_legend().get_texts()]
+        assert any(t.startswith(f"Livox (< 10 m): {counts[0]:,} points") for t in texts)
+        assert any(t.startswith(f"Velodyne (>= 10 m): {counts[1]:,} points") for t in texts)
+    assert "split range 10 m" in [t.get_text() for t in top.get_legend().get_texts()]
+    assert plot_fused_cloud(points, source, tmp_path / "f.png").is_file()
