@@ -155,7 +155,7 @@ def test_map_frame_names_its_origin_and_is_tight() -> None:
     # data 30.x m wide, 78 m tall: a few metres of margin, no more
     assert -4.0 < frame.xlim[0] < 0.0 and 30.9 < frame.xlim[1] < 35.0
     assert -4.0 < frame.ylim[0] < 0.7 and 78.7 < frame.ylim[1] < 83.0
-    assert "local frame" in map_frame(database).labels()[0]
+    assert map_frame(database).labels()[0] == "metres east of E 405,120 m (south-west corner)"
 
 
 def test_map_frame_widens_a_thin_strip_about_its_centre() -> None:

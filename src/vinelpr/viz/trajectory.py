@@ -39,7 +39,7 @@ MAX_ASPECT = 3.0
 class MapFrame:
     """The frame of a map: ``origin`` (easting, northing) subtracted from every
     position, the axis limits ``xlim``/``ylim`` (metres from the origin) and ``zone``
-    (UTM zone such as ``"32N"``; "" for local metric coordinates)."""
+    (UTM zone such as ``"32N"``; "" where unknown or local)."""
 
     origin: tuple[float, float]
     xlim: tuple[float, float]
@@ -47,12 +47,12 @@ class MapFrame:
     zone: str = ""
 
     def labels(self) -> tuple[str, str]:
-        """Axis labels naming the origin: metres east and north of it."""
+        """Axis labels naming the origin: metres east and north of it (and the zone)."""
         east, north = self.origin
-        where = f"UTM {self.zone}" if self.zone else "local frame"
+        zone = f", UTM {self.zone}" if self.zone else ""
         return (
-            f"metres east of E {east:,.0f} m (south-west corner, {where})",
-            f"metres north of N {north:,.0f} m ({where})",
+            f"metres east of E {east:,.0f} m (south-west corner{zone})",
+            f"metres north of N {north:,.0f} m (south-west corner{zone})",
         )
 
 
