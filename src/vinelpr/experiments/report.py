@@ -126,11 +126,12 @@ def _figures(result: ExperimentResult, folder: Path) -> list[tuple[str, str]]:
 
     name = slug(result.spec.name)
     out: list[tuple[str, str]] = []
-    for key, curves in result.curves.items():
-        usable = {k: v for k, v in curves.items() if v and np.isfinite(v).any()}
+    for key, curve_set in result.curves.items():
+        usable = [c for c in curve_set.curves if len(c.values) and np.isfinite(c.array()).any()]
         if usable:
-            path = plot_recall_curves(usable, folder / f"{name}_{slug(key)}.png", title=key)
-            out.append((path.name, f"Recall@N, {key.replace('_', ' ')}"))
+            target = folder / f"{name}_{slug(key)}.png"
+            path = plot_recall_curves(usable, target, title=curve_set.title)
+            out.append((path.name, curve_set.caption))
     for key in result.heatmaps:
         table = next(t for t in result.tables if isinstance(t, ResultTable) and t.key == key)
         rows, columns = table.rows, table.columns
@@ -154,7 +155,11 @@ def _figures(result: ExperimentResult, folder: Path) -> list[tuple[str, str]]:
             shutil.copyfile(picture, target)
             pair = picture.stem.removeprefix("trajectory_").replace("_", " ")
             out.append(
-                (target.name, f"Top-1 matches, {caption}, {pair} (green correct, red wrong)")
+                (
+                    target.name,
+                    f"Top-1 matches of the {pair} queries, {caption} (green: correct, red: "
+                    "wrong, with a line to the place retrieved; grey: database)",
+                )
             )
     return out
 
