@@ -21,7 +21,7 @@ def test_every_copied_block_of_the_readme_matches_its_committed_file() -> None:
     done = _check()
     assert done.returncode == 0, done.stdout + done.stderr
     readme = (REPO / "README.md").read_text(encoding="utf-8")
-    for name in ("demo.txt", "epochs.txt", "evaluate_velodyne.txt"):
+    for name in ("demo.txt", "epochs.txt", "evaluate_fused.txt"):
         assert f"<!-- copied from docs/results/demo/{name} -->" in readme
 
 

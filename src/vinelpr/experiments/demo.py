@@ -43,13 +43,13 @@ TABLE_TITLE = (
 
 Echo = Callable[[str], None]
 
-#: Rough cost of each stage on two CPU cores, for the printed plan.
+#: Rough cost of each stage on two idle CPU cores (measured; slower under load).
 _PLAN = (
-    ("simulate the demo vineyard (2,156 scans)", "about 1-2 min, skipped when present"),
-    ("fuse 1,078 Livox/Velodyne pairs", "about 20 s"),
-    ("train MinkUNeXt-VINE on livox, velodyne, fused", "about 2.5-4 min each"),
-    ("train the three re-ranking heads", "about 15 s each"),
-    ("describe and evaluate", "about 1-2 min"),
+    ("simulate the demo vineyard (2,156 scans)", "about 30-60 s, skipped when present"),
+    ("fuse 1,078 Livox/Velodyne pairs", "about 10 s"),
+    ("train MinkUNeXt-VINE on livox, velodyne, fused", "about 1.5 min each"),
+    ("train the three re-ranking heads", "about 10 s each"),
+    ("describe and evaluate", "about 1 min"),
     ("write the localisation map site.vlmap", "about 10 s"),
 )
 

@@ -332,7 +332,7 @@ def _evaluate(
     sensor_name = sensor or str(loaded.config.selection.sensor)
     save_evaluation(
         result, target, zone=manifest_zone(manifest), sensor=sensor_name,
-        subject=f"model {loaded.run_dir.name}, {sensor_name}",
+        subject=f"{loaded.config.model.name} (run {loaded.run_dir.name}) on {sensor_name} scans",
     )  # fmt: skip
     echo(result.table())
     echo(f"written to {target}")

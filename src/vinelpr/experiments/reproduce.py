@@ -217,5 +217,5 @@ def reproduce(
             for key in ("commit", "run time", "date"):
                 context[key] = earlier.get(key, context[key])
     report = write_report(results, ws.out, title=f"vinelpr results: {spec.title}", context=context)
-    echo(f"report: {report}")
+    echo(f"report: {shown_path(report)}")
     return ReproduceResult(report, ws.out, results, seconds, dict(ws.timings))

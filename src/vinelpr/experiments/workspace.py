@@ -346,7 +346,7 @@ class Workspace:
         result = evaluate_protocol(manifest, descriptors, pairs, rerank_head=rerank)
         save_evaluation(
             result, folder, zone=manifest_zone(manifest), sensor=sensor,
-            subject=f"model {run_dir.name}, {sensor}",
+            subject=f"run {run_dir.name} on {sensor} scans",
         )  # fmt: skip
         atomic_write_text(folder / "key.json", json.dumps(key, indent=2) + "\n")
         self._time("evaluate", start)

@@ -82,10 +82,14 @@ def kept_epoch(rows: Sequence[dict[str, Any]], metric: str = "recall_at_1") -> K
 
 class MetricsLog:
     """Writes the metrics history of a run; ``tensorboard=True`` adds event files under
-    ``<run>/tensorboard`` when the package is importable."""
+    ``<run>/tensorboard`` when the package is importable; ``metric`` (the early-stop
+    metric) marks the kept epoch on the learning curves."""
 
-    def __init__(self, run_dir: Path, tensorboard: bool = True) -> None:
+    def __init__(
+        self, run_dir: Path, tensorboard: bool = True, metric: str = "recall_at_1"
+    ) -> None:
         self.run_dir = Path(run_dir)
+        self.metric = metric
         self._writer = None
         if tensorboard:
             try:
@@ -113,7 +117,9 @@ class MetricsLog:
             writer.writerow({k: "" if row.get(k) is None else row.get(k) for k in columns})
         atomic_write_text(self.run_dir / "metrics.csv", buffer.getvalue())
         atomic_write_text(self.run_dir / "metrics.json", json.dumps(rows, indent=1) + "\n")
-        plot_learning_curves(rows, self.run_dir / CURVES_FILE)
+        plot_learning_curves(
+            rows, self.run_dir / CURVES_FILE, title=self.run_dir.name, metric=self.metric
+        )
         if self._writer is not None and rows:
             last = rows[-1]
             step = int(last.get("epoch", len(rows)))
@@ -128,14 +134,21 @@ class MetricsLog:
             self._writer.close()
 
 
-def plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path | None:
+def plot_learning_curves(
+    rows: Sequence[dict[str, Any]],
+    path: Path,
+    title: str = "",
+    metric: str = "recall_at_1",
+) -> Path | None:
     """Training loss and validation Recall@1 / Recall@1% per epoch as a PNG (written
-    atomically); None when matplotlib is missing or there is nothing to plot."""
+    atomically), with the epoch ``best.pt`` keeps (best validation ``metric``) marked;
+    None when matplotlib is missing or there is nothing to plot."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         from matplotlib.figure import Figure
+        from matplotlib.ticker import MaxNLocator
     except ImportError:  # optional at run time
         return None
 
@@ -147,19 +160,36 @@ def plot_learning_curves(rows: Sequence[dict[str, Any]], path: Path) -> Path | N
     epochs, loss = series("loss")
     if not epochs and not series("val_recall_at_1")[0]:
         return None
-    figure = Figure(figsize=(7.0, 3.2))
+    try:
+        best: KeptEpoch | None = kept_epoch(rows, metric)
+    except ValueError:
+        best = None
+    figure = Figure(figsize=(7.6, 3.5))
     left, right = figure.subplots(1, 2)
-    left.plot(epochs, loss, marker="o", color="tab:blue")
-    left.set(xlabel="epoch", ylabel="training loss", title="loss")
+    left.plot(epochs, loss, marker="o", color="tab:blue", label="training loss")
+    left.set(xlabel="epoch", ylabel="training loss", title="loss (mean over the epoch)")
     for key, label in (("val_recall_at_1", "R@1"), ("val_recall_at_1pct", "R@1%")):
         x, y = series(key)
         if x:
             right.plot(x, y, marker="o", label=label)
-    right.set(xlabel="epoch", ylabel="validation recall (%)", title="held-out zones")
-    if right.get_legend_handles_labels()[0]:
-        right.legend()
+    right.set(
+        xlabel="epoch (0: untrained)",
+        ylabel="validation recall (%)",
+        title="validation zones of the training runs",
+    )
+    if best is not None:
+        for axis in (left, right):
+            axis.axvline(
+                best.epoch, color="0.35", linestyle="--", linewidth=1.0,
+                label=f"kept in best.pt: epoch {best.epoch}",
+            )  # fmt: skip
     for axis in (left, right):
         axis.grid(alpha=0.3)
+        axis.xaxis.set_major_locator(MaxNLocator(integer=True))
+        if axis.get_legend_handles_labels()[0]:
+            axis.legend(fontsize=8)
+    if title:
+        figure.suptitle(title, fontsize=10)
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=90)

@@ -268,7 +268,11 @@ def _train(
         f"training {config.model.name} ({model.num_parameters():,} parameters) on "
         f"{context.device} x {context.world_size}, {len(data.train)} scans"
     )
-    log = MetricsLog(run_dir, config.train.tensorboard) if context.is_main else None
+    log = (
+        MetricsLog(run_dir, config.train.tensorboard, metric=train.early_stop_metric)
+        if context.is_main
+        else None
+    )
     extra_common = {
         "config": config_to_dict(config),
         "input_config": input_config.model_dump(mode="json"),
