@@ -98,7 +98,6 @@ def test_demo_prints_its_table_kept_epochs_and_next_commands(demo_folder) -> Non
     assert set(mapped.database.run.tolist()) == {"run1", "run3"}
 
 
-@pytest.mark.slow  # about 3 min on 2 cores; .ci/run runs it after `make test`
 def test_the_readme_walkthrough_runs_as_written_on_the_demo_output(demo_folder) -> None:
     base, demo = demo_folder
     assert demo.exit_code == 0, demo.output
