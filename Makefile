@@ -51,6 +51,7 @@ clean:
 	@runs=$$(du -sh runs 2>/dev/null | cut -f1); cache=$$(du -sh "$(CACHE_DIR)" 2>/dev/null | cut -f1); \
 	echo "removed $(VENV) and build files; kept runs/ ($${runs:-absent}) and the cache $(CACHE_DIR) ($${cache:-absent}); make clean-all removes them too"
 
-clean-all: clean
+clean-all:
 	rm -rf runs "$(CACHE_DIR)"
 	@echo "removed runs/ and the cache $(CACHE_DIR)"
+	@$(MAKE) --no-print-directory clean
