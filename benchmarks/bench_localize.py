@@ -11,15 +11,27 @@ cost grows with the map). Target: p95 <= 100 ms at 1e4 scans.
 
     python benchmarks/bench_localize.py [--sizes 1e3,1e4,1e5] [--pairs 8] [--repeats 3]
                                         [--threads 2] [--preset tiny]
+    python benchmarks/bench_localize.py --load 2 [--thread-counts 1,2] [--sizes 1e4]
 
 The pairs are simulated with ``vinelpr.sim`` (``--preset``, default ``tiny``).
+
+``--load N`` measures steadiness instead: for each of ``--thread-counts``, p50 / p95 on
+the idle machine, then with N busy background processes that this script starts itself
+(each spins one core, bounded by ``--load-seconds``, and all are stopped at the end),
+printed side by side with the loaded / idle ratio of the p95 (goal: at most 2x with
+2 busy processes on 2 cores). The OpenMP wait policy is whatever ``OMP_WAIT_POLICY``
+says when the script starts (printed).
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
@@ -51,6 +63,31 @@ def simulated_pairs(
         return pairs[::step][:count], extrinsic
 
 
+def _spin(deadline: float) -> None:
+    """Keep one core busy until ``deadline`` (wall clock)."""
+    count = 0
+    while time.time() < deadline:
+        count += 1
+
+
+@contextmanager
+def busy_processes(count: int, seconds: float) -> Iterator[None]:
+    """``count`` processes that each spin one core for at most ``seconds``; stopped on exit."""
+    context = multiprocessing.get_context("spawn")
+    deadline = time.time() + seconds
+    workers = [context.Process(target=_spin, args=(deadline,), daemon=True) for _ in range(count)]
+    for worker in workers:
+        worker.start()
+    time.sleep(0.5)  # let them reach the spin loop
+    try:
+        yield
+    finally:
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.join(timeout=5)
+
+
 def synthetic_database(num: int, dim: int, seed: int = 0):
     """A map of ``num`` random unit descriptors along a synthetic trajectory."""
     from vinelpr.localize import MapDatabase
@@ -79,9 +116,18 @@ def main() -> None:
     parser.add_argument("--sizes", default="1e3,1e4,1e5", help="map sizes (scans)")
     parser.add_argument("--pairs", type=int, default=8, help="scan pairs timed")
     parser.add_argument("--repeats", type=int, default=3, help="passes over the pairs")
-    parser.add_argument("--threads", type=int, default=2, help="torch / faiss threads")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch / faiss threads (the localizer default)"
+    )
     parser.add_argument("--preset", default="tiny", help="simulator preset for the pairs")
     parser.add_argument("--rerank-k", type=int, default=25)
+    parser.add_argument(
+        "--load", type=int, default=0, help="busy background processes (steadiness mode)"
+    )
+    parser.add_argument("--load-seconds", type=float, default=300.0, help="their time limit")
+    parser.add_argument(
+        "--thread-counts", default="1,2", help="torch threads compared in steadiness mode"
+    )
     args = parser.parse_args()
 
     import torch
@@ -106,6 +152,31 @@ def main() -> None:
         f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
         f"{args.threads} threads"
     )
+
+    def make_localizer(num: int, threads: int) -> Localizer:
+        return Localizer(
+            describer,
+            synthetic_database(num, model.descriptor_dim),
+            sensor="fused",
+            fusion=FusionConfig(),
+            extrinsic=extrinsic,
+            head=head,
+            rerank_k=args.rerank_k,
+            index=IndexConfig(kind="exact", threads=threads),
+        )
+
+    def measure(localizer: Localizer) -> dict:
+        localizer.localize(*pairs[0])  # warm-up
+        latencies = [
+            localizer.localize(livox, velodyne).latency
+            for _ in range(args.repeats)
+            for livox, velodyne in pairs
+        ]
+        return summarize_latency(latencies)
+
+    if args.load > 0:
+        steadiness(args, sizes[0], make_localizer, measure)
+        return
     header = (
         f"{'map scans':>9}  {'p50 ms':>7}  {'p95 ms':>7}  {'x p95 of smallest':>17}  "
         + "  ".join(f"{name:>14}" for name in STAGES)
@@ -114,23 +185,7 @@ def main() -> None:
     print(header)
     base_p95 = None
     for num in sizes:
-        localizer = Localizer(
-            describer,
-            synthetic_database(num, model.descriptor_dim),
-            sensor="fused",
-            fusion=FusionConfig(),
-            extrinsic=extrinsic,
-            head=head,
-            rerank_k=args.rerank_k,
-            index=IndexConfig(kind="exact", threads=args.threads),
-        )
-        localizer.localize(*pairs[0])  # warm-up
-        latencies = [
-            localizer.localize(livox, velodyne).latency
-            for _ in range(args.repeats)
-            for livox, velodyne in pairs
-        ]
-        summary = summarize_latency(latencies)
+        summary = measure(make_localizer(num, args.threads))
         p50, p95 = summary["total"]["median"], summary["total"]["p95"]
         base_p95 = base_p95 or p95
         stages = "  ".join(f"{summary[name]['median']:>14.2f}" for name in STAGES)
@@ -139,6 +194,35 @@ def main() -> None:
             f"{'yes' if p95 <= 100 else 'no':>8}"
         )
     print("stage columns: median ms per pair")
+
+
+def steadiness(args: argparse.Namespace, size: int, make_localizer, measure) -> None:
+    """p50 / p95 idle and under ``args.load`` busy processes, per torch thread count."""
+    import torch
+
+    counts = [int(c) for c in args.thread_counts.split(",") if c.strip()]
+    policy = os.environ.get("OMP_WAIT_POLICY", "(unset: the OpenMP default)")
+    print(
+        f"map of {size} scans; {args.load} busy background process(es) on "
+        f"{os.cpu_count()} cores; OMP_WAIT_POLICY={policy}"
+    )
+    print(
+        f"{'threads':>7}  {'idle p50':>8}  {'idle p95':>8}  {'loaded p50':>10}  "
+        f"{'loaded p95':>10}  {'loaded/idle p95':>15}  {'<=2x':>4}"
+    )
+    for threads in counts:
+        torch.set_num_threads(threads)
+        localizer = make_localizer(size, threads)
+        idle = measure(localizer)["total"]
+        with busy_processes(args.load, args.load_seconds):
+            loaded = measure(localizer)["total"]
+        ratio = loaded["p95"] / idle["p95"]
+        print(
+            f"{threads:>7d}  {idle['median']:>8.1f}  {idle['p95']:>8.1f}  "
+            f"{loaded['median']:>10.1f}  {loaded['p95']:>10.1f}  {ratio:>15.2f}  "
+            f"{'yes' if ratio <= 2 else 'no':>4}"
+        )
+    print("milliseconds per scan pair, end to end")
 
 
 if __name__ == "__main__":

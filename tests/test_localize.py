@@ -18,7 +18,7 @@ from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.errors import BundleError
 from vinelpr.experiments.evaluate import evaluate_run, evaluation_pairs, load_run, load_scans
 from vinelpr.fusion.dataset import fuse_dataset
-from vinelpr.io import read_cloud
+from vinelpr.io import read_cloud, write_cloud
 from vinelpr.localize import Localizer, build_map, extend_map, read_bundle
 from vinelpr.models import describe_manifest
 from vinelpr.rerank import load_head
@@ -289,3 +289,69 @@ def test_cli_on_a_ros_bag(setup: dict[str, Path], tmp_path: Path) -> None:
         assert float(row["confidence"]) == pytest.approx(match.confidence, rel=1e-6)
         assert row["true_easting"] and row["success"] in ("0", "1")
     assert (tmp_path / "bag_pr.png").is_file() and (tmp_path / "bag_trajectory.png").is_file()
+
+
+def test_loading_a_map_sets_one_inference_thread_unless_told(setup: dict[str, Path]) -> None:
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        Localizer.load(setup["bundle"])
+        assert torch.get_num_threads() == 1  # steady under load (bench_localize --load)
+        torch.set_num_threads(2)
+        Localizer.load(setup["bundle"], threads=None)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_queued_scans_localised_together_match_one_by_one(setup: dict[str, Path]) -> None:
+    from vinelpr.localize import Query
+
+    localizer = Localizer.load(setup["bundle"], top_k=25)
+    loaded = load_run(setup["run"])
+    queries = load_scans(loaded.config, setup["data"]).where(run="run2")
+    batch = []
+    for row in range(0, min(len(queries), 20), 4):
+        stamp = int(queries.timestamp[row])
+        livox_file, velodyne_file = _pair_files(setup["data"], stamp)
+        batch.append(Query(read_cloud(livox_file), read_cloud(velodyne_file), timestamp=stamp))
+    together = localizer.localize_many(batch)
+    assert len(together) == len(batch) >= 3
+    for query, match in zip(batch, together, strict=True):
+        alone = localizer.localize(query.livox, query.velodyne, timestamp=query.timestamp)
+        np.testing.assert_array_equal(match.ids, alone.ids)
+        np.testing.assert_allclose(match.scores, alone.scores, rtol=1e-4, atol=1e-9)
+        assert match.timestamp == query.timestamp and match.known == alone.known
+        # its own fusion, a share of the batch's forward pass
+        assert match.latency.pairing_fusion > 0 and match.latency.forward > 0
+    assert localizer.localize_many([]) == []
+
+
+def test_an_unusable_scan_in_a_batch_skips_only_that_scan(
+    setup: dict[str, Path], tmp_path: Path
+) -> None:
+    import shutil
+
+    from vinelpr.localize import localize_frames, open_stream
+
+    run = tmp_path / "run2_05_v"
+    shutil.copytree(setup["data"].joinpath(*RUN2), run)
+    livox = sorted((run / "pointcloud" / "lidar3d_1").glob("*.csv"))
+    broken = livox[1]
+    # one point at the sensor: nothing is left after cleaning, in either sensor
+    origin = np.zeros((1, 4), np.float32)
+    write_cloud(broken, origin)
+    _, velodyne = _pair_files(setup["data"], int(broken.stem))
+    write_cloud(run / "pointcloud" / "lidar3d_0" / velodyne.name, origin)
+    localizer = Localizer.load(setup["bundle"])
+    stream = open_stream(run, ("livox", "velodyne"))
+    frames, matches, notes = localize_frames(localizer, stream.frames, progress=False, batch=4)
+    assert len(frames) == len(matches) == len(stream.frames) - 1
+    assert [f.timestamp for f in frames] == [
+        f.timestamp for f in stream.frames if f.timestamp != int(broken.stem)
+    ]
+    assert len(notes) == 1 and broken.stem in notes[0] and "skipped" in notes[0]
+    with pytest.raises(ValueError, match="batch must be >= 1"):
+        localize_frames(localizer, stream.frames, progress=False, batch=0)

@@ -826,7 +826,14 @@ def map_info(bundle: Path) -> None:
 )
 @click.option("--out", required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--device", default="cpu", show_default=True)
-@click.option("--threads", type=int, default=None, help="Torch threads.")
+@click.option(
+    "--threads",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Torch threads for the per-scan forward; 1 stays steady when other processes "
+    "load the CPU (benchmarks/bench_localize.py --load 2 measures it).",
+)
 @_friendly_errors
 def localize(
     bundle: Path,
@@ -837,7 +844,7 @@ def localize(
     threshold: float,
     out: Path,
     device: str,
-    threads: int | None,
+    threads: int,
 ) -> None:
     """Localise every scan of SOURCE against the map BUNDLE; write one CSV row per scan."""
     from vinelpr.io.bags import parse_topic_mapping

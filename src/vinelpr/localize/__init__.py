@@ -33,11 +33,13 @@ from vinelpr.localize.evaluation import (
 )
 from vinelpr.localize.latency import STAGES, StageLatency, summarize_latency
 from vinelpr.localize.localizer import (
+    DEFAULT_THREADS,
     DEFAULT_THRESHOLD,
     DEFAULT_TOP_K,
     LocalizeError,
     Localizer,
     Match,
+    Query,
 )
 from vinelpr.localize.session import LocalizationRun, localize_frames, localize_source
 from vinelpr.localize.stream import ScanFrame, ScanStream, StreamReport, open_stream
@@ -46,6 +48,7 @@ __all__ = [
     "BUNDLE_FORMAT",
     "BUNDLE_VERSION",
     "DEFAULT_MAP_RUNS",
+    "DEFAULT_THREADS",
     "DEFAULT_THRESHOLD",
     "DEFAULT_TOP_K",
     "STAGES",
@@ -60,6 +63,7 @@ __all__ = [
     "MapInfo",
     "Match",
     "PrecisionRecall",
+    "Query",
     "ScanFrame",
     "ScanStream",
     "StageLatency",

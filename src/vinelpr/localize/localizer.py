@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -37,10 +38,34 @@ if TYPE_CHECKING:
     from vinelpr.models import ModelDescriber
     from vinelpr.retrieval import IndexConfig
 
-__all__ = ["DEFAULT_THRESHOLD", "DEFAULT_TOP_K", "LocalizeError", "Localizer", "Match"]
+__all__ = [
+    "DEFAULT_THREADS",
+    "DEFAULT_THRESHOLD",
+    "DEFAULT_TOP_K",
+    "LocalizeError",
+    "Localizer",
+    "Match",
+    "Query",
+]
 
 DEFAULT_THRESHOLD = 0.5
 DEFAULT_TOP_K = 10
+#: Torch intra-op threads for per-scan inference. One thread is as fast as two on an idle
+#: 2-core machine and stays within about 2x when other processes keep the cores busy,
+#: where a two-thread team waits at its barriers and loses 10-20x
+#: (``benchmarks/bench_localize.py --load 2``).
+DEFAULT_THREADS = 1
+
+
+@dataclass(frozen=True)
+class Query:
+    """One scan to localise: a Livox + Velodyne pair for a fused map, or ``cloud``."""
+
+    livox: np.ndarray | None = None
+    velodyne: np.ndarray | None = None
+    cloud: np.ndarray | None = None
+    timestamp: int | None = None
+    pairing_ms: float = 0.0
 
 
 class LocalizeError(VinelprError):
@@ -170,8 +195,14 @@ class Localizer:
         threshold: float = DEFAULT_THRESHOLD,
         top_k: int = DEFAULT_TOP_K,
         index: IndexConfig | str | None = None,
+        threads: int | None = DEFAULT_THREADS,
     ) -> Localizer:
-        """Load a ``.vlmap`` bundle (checked) and ready it for queries."""
+        """Load a ``.vlmap`` bundle (checked) and ready it for queries. ``threads`` sets
+        torch's intra-op threads for the process (:data:`DEFAULT_THREADS`; None keeps
+        the current setting)."""
+        from vinelpr.utils import set_num_threads
+
+        set_num_threads(threads)
         return cls.from_bundle(
             read_bundle(path), device, threshold=threshold, top_k=top_k, index=index
         )
@@ -227,30 +258,53 @@ class Localizer:
     ) -> Match:
         """Localise one scan: a Livox + Velodyne pair (each in its own frame) for a fused
         map, or ``cloud`` (the map's sensor, or an already fused cloud)."""
+        query = Query(livox, velodyne, cloud=cloud, timestamp=timestamp, pairing_ms=pairing_ms)
+        return self.localize_many([query])[0]
+
+    def localize_many(self, queries: Sequence[Query]) -> list[Match]:
+        """Localise queued scans with one forward pass for all of them (faster per scan than
+        one by one; the same matches). Each match's latency holds its own fusion and
+        preprocessing, and an equal share of the batch's forward, search and re-ranking."""
         from vinelpr.preprocess.backbone import preprocess_cloud
         from vinelpr.retrieval import rerank_search
 
-        times: dict[str, float] = {"pairing_fusion": float(pairing_ms)}
-        points = self._query_cloud(livox, velodyne, cloud, times)
-        with stopwatch(times, "preprocess"):
-            model_input = preprocess_cloud(points, self.describer.input_config)
-        with stopwatch(times, "forward"):
-            query = self.describer.describe_inputs([model_input])
-        with stopwatch(times, "search"):
-            found = self.index.search(query, self._search_k)
+        if not queries:
+            return []
+        own: list[dict[str, float]] = []
+        inputs = []
+        for item in queries:
+            times: dict[str, float] = {"pairing_fusion": float(item.pairing_ms)}
+            points = self._query_cloud(item.livox, item.velodyne, item.cloud, times)
+            with stopwatch(times, "preprocess"):
+                inputs.append(preprocess_cloud(points, self.describer.input_config))
+            own.append(times)
+        shared: dict[str, float] = {}
+        with stopwatch(shared, "forward"):
+            descriptors = self.describer.describe_inputs(inputs)
+        with stopwatch(shared, "search"):
+            found = self.index.search(descriptors, self._search_k)
         scores: np.ndarray | None = None
         if self.head is not None:
-            with stopwatch(times, "rerank"):
+            with stopwatch(shared, "rerank"):
                 found, scores = rerank_search(
-                    found, query, self.database.descriptors, self.head, self.rerank_k
+                    found, descriptors, self.database.descriptors, self.head, self.rerank_k
                 )
-        return self._match(found, scores, timestamp, StageLatency(**times))
+        share = {stage: value / len(queries) for stage, value in shared.items()}
+        return [
+            self._match(found, scores, row, item.timestamp, StageLatency(**own[row], **share))
+            for row, item in enumerate(queries)
+        ]
 
     def _match(
-        self, found: Any, scores: np.ndarray | None, timestamp: int | None, latency: StageLatency
+        self,
+        found: Any,
+        scores: np.ndarray | None,
+        row: int,
+        timestamp: int | None,
+        latency: StageLatency,
     ) -> Match:
-        rows = found.ids[0, : self.top_k]
-        distances = found.distances[0, : self.top_k].astype(np.float64)
+        rows = found.ids[row, : self.top_k]
+        distances = found.distances[row, : self.top_k].astype(np.float64)
         valid = rows >= 0
         rows, distances = rows[valid], distances[valid]
         if scores is None:
@@ -258,7 +312,7 @@ class Localizer:
         else:
             candidate_scores = np.full(len(rows), np.nan)
             scored = min(scores.shape[1], len(rows))
-            candidate_scores[:scored] = scores[0, :scored]
+            candidate_scores[:scored] = scores[row, :scored]
         confidence = float(candidate_scores[0]) if len(rows) else 0.0
         if math.isnan(confidence):
             confidence = 0.0

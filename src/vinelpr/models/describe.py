@@ -194,7 +194,7 @@ class ModelDescriber:
         self.model.eval()
         out: list[np.ndarray] = []
         try:
-            with torch.no_grad():
+            with torch.inference_mode():
                 for chunk in _chunks(inputs, self.batch_size):
                     batch = batch_to(collate_inputs(chunk), self.device)
                     desc = self.model(batch)["global"]
