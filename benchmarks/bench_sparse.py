@@ -12,7 +12,10 @@ measured in this run); the reference is the obvious implementation (every offset
 searched with searchsorted, autograd through index_select -> mm -> index_add_). Last, a
 network of MinkUNeXt-VINE's shape on a 10k-voxel cloud, kernel maps built inside, with
 its exact work (multiply-adds of its convolution products) and this machine's dense
-matrix-product rate measured in the same run: the time the products alone would need.
+matrix-product rate measured in the same run: the time the products alone would need,
+and the network against the bare products of its convolutions (the floor), timed back to
+back in every round, with the ratio's median and spread over the rounds (goals: forward
+<= 1.5x, forward+backward <= 2x the floor).
 
     python benchmarks/bench_sparse.py            # full table (several minutes)
     python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
@@ -51,7 +54,6 @@ from vinelpr.sparse import (
 SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
 LAYERS = [(32, 32, 3), (32, 128, 3), (128, 32, 3), (1, 32, 5)]
 NETWORK_VOXELS = 10_000
-NETWORK_TARGETS_MS = (30.0, 90.0)  # forward, forward + backward at 2 threads
 
 
 # --------------------------------------------------------------------------- data
@@ -454,6 +456,66 @@ def product_floor_ms(convs: list[ConvProducts], threads: int, repeats: int) -> f
     )
 
 
+def products_runner(products: list[Product]) -> Callable[[], None]:
+    """A callable that runs the bare products one after another (as :func:`products_ms`)."""
+    gen = torch.Generator().manual_seed(0)
+    lhs = torch.randn(max(m * k for m, k, _ in products), generator=gen)
+    out = torch.empty(max(m * n for m, _, n in products))
+    operands = [
+        (lhs[: m * k].view(m, k), torch.randn(k, n, generator=gen), out[: m * n].view(m, n))
+        for m, k, n in products
+    ]
+
+    def run() -> None:
+        for a, b, dst in operands:
+            torch.mm(a, b, out=dst)
+
+    return run
+
+
+def floor_products(convs: list[ConvProducts], threads: int, backward: bool) -> list[Product]:
+    """The products of the floor: each convolution in its faster design (timed once), plus,
+    with ``backward``, the input-gradient and weight-gradient product of each of them (no
+    input gradient for the layer reading the network input)."""
+    torch.set_num_threads(threads)
+    products: list[Product] = []
+    for conv in convs:
+        design = min((conv.per_offset, conv.gathered), key=lambda p: products_ms(p, 3))
+        products += design
+        if backward:
+            if not conv.first:
+                products += [(m, n, k) for m, k, n in design]  # dL/dx = dL/dy W^T
+            products += [(k, m, n) for m, k, n in design]  # dL/dW = x^T dL/dy
+    return products
+
+
+def network_against_floor(
+    net: Impl, convs: list[ConvProducts], repeats: int
+) -> dict[str, tuple[float, float, list[float]]]:
+    """Per phase (fwd, fwdbwd): median network ms, median floor ms and the per-round
+    ratios, the network and its floor timed back to back (alternating order) in every
+    round so that both see the same machine load."""
+    torch.set_num_threads(net.threads)
+    floors = {
+        "fwd": products_runner(floor_products(convs, net.threads, backward=False)),
+        "fwdbwd": products_runner(floor_products(convs, net.threads, backward=True)),
+    }
+    out = {}
+    for phase, floor in floors.items():
+        run = net.phases[phase]
+        run(), floor()  # warm-up
+        times: dict[str, list[float]] = {"net": [], "floor": []}
+        for r in range(repeats):
+            order = [("net", run), ("floor", floor)]
+            for name, call in order if r % 2 == 0 else order[::-1]:
+                t0 = time.perf_counter()
+                call()
+                times[name].append(1e3 * (time.perf_counter() - t0))
+        ratios = [a / b for a, b in zip(times["net"], times["floor"], strict=True)]
+        out[phase] = (statistics.median(times["net"]), statistics.median(times["floor"]), ratios)
+    return out
+
+
 def dense_matmul_rate(threads: int, repeats: int) -> float:
     """GFLOP/s of this machine's dense float32 matrix product at ``threads`` (the best of
     a few well-shaped sizes, medians over ``repeats``): an upper bound for any product."""
@@ -589,11 +651,6 @@ def main(argv: list[str] | None = None) -> int:
         t = net[impl.name]
         print(f"  {impl.threads} thread(s): forward {t['fwd']:6.1f} ms, "
               f"forward+backward {t['fwdbwd']:6.1f} ms")  # fmt: skip
-    fwd2, fb2 = net["ours-2t"]["fwd"], net["ours-2t"]["fwdbwd"]
-    met = fwd2 <= NETWORK_TARGETS_MS[0] and fb2 <= NETWORK_TARGETS_MS[1]
-    print(f"  targets at 2 threads: forward <= {NETWORK_TARGETS_MS[0]:.0f} ms, forward+backward "
-          f"<= {NETWORK_TARGETS_MS[1]:.0f} ms -> {'met' if met else 'NOT met'}")  # fmt: skip
-    torch.manual_seed(0)
     torch.manual_seed(0)
     convs = network_products(MinkUNeXtVineShape(), net_coords)
     macs_fwd = sum(c.multiply_adds for c in convs)
@@ -609,10 +666,26 @@ def main(argv: list[str] | None = None) -> int:
         f"now ({rate:.0f} GFLOP/s at 2 threads), they would take {1e3 * gf_fwd / rate:.1f} ms "
         f"and {1e3 * gf_fb / rate:.1f} ms. The forward's bare products in their real shapes "
         f"(per offset or all offsets gathered, whichever is faster per layer; no gather, no "
-        f"scatter) take {floor:.1f} ms at 2 threads. Ours sustains "
-        f"{1e3 * gf_fwd / fwd2:.0f} GFLOP/s forward and {1e3 * gf_fb / fb2:.0f} GFLOP/s "
-        "forward+backward"
+        f"scatter) take {floor:.1f} ms at 2 threads."
     )
+    two = next(impl for impl in impls if impl.threads == 2)
+    against = network_against_floor(two, convs, repeats)
+    print(
+        f"  the network against its bare-products floor, back to back in each of {repeats} "
+        "rounds (2 threads):"
+    )
+    for phase, label, goal, work in (
+        ("fwd", "forward", 1.5, gf_fwd),
+        ("fwdbwd", "forward+backward", 2.0, gf_fb),
+    ):
+        net_ms, floor_ms, ratios = against[phase]
+        ratio = statistics.median(ratios)
+        print(
+            f"    {label:<16} network {net_ms:6.1f} ms, floor {floor_ms:6.1f} ms: "
+            f"{ratio:.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f}x); goal <= {goal:.1f}x "
+            f"-> {'met' if ratio <= goal else 'NOT met'}; sustained "
+            f"{1e3 * work / net_ms:.0f} of {rate:.0f} GFLOP/s dense"
+        )
     print(f"load average at the end: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
     torch.set_num_threads(threads_before)
     return 0
