@@ -415,72 +415,83 @@ def network_products(net: nn.Module, coords: Tensor) -> list[ConvProducts]:
     return found
 
 
-def median_ms(run: Callable[[], object], repeats: int) -> float:
+def synchronize(device: str) -> None:
+    """Wait for the device's queued work (CUDA); nothing on the CPU."""
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def median_ms(run: Callable[[], object], repeats: int, device: str = "cpu") -> float:
     """Median ms of ``run`` over ``repeats`` calls, after one warm-up call."""
     run()
     samples = []
     for _ in range(repeats):
+        synchronize(device)
         t0 = time.perf_counter()
         run()
+        synchronize(device)
         samples.append(time.perf_counter() - t0)
     return 1e3 * statistics.median(samples)
 
 
-def products_ms(products: list[Product], repeats: int) -> float:
+def products_ms(products: list[Product], repeats: int, device: str = "cpu") -> float:
     """Median ms of running the bare products one after another: no gather, no scatter.
 
     Every product has its own right-hand side (as the weights of distinct offsets and
     layers), while the left-hand sides share one scratch buffer, as freshly gathered rows
     would be in the caches: a lower bound for the products of a real convolution.
     """
-    gen = torch.Generator().manual_seed(0)
-    lhs = torch.randn(max(m * k for m, k, _ in products), generator=gen)
-    out = torch.empty(max(m * n for m, _, n in products))
-    operands = [
-        (lhs[: m * k].view(m, k), torch.randn(k, n, generator=gen), out[: m * n].view(m, n))
-        for m, k, n in products
-    ]
-
-    def run() -> None:
-        for a, b, dst in operands:
-            torch.mm(a, b, out=dst)
-
-    return median_ms(run, repeats)
+    return median_ms(products_runner(products, device), repeats, device)
 
 
-def product_floor_ms(convs: list[ConvProducts], threads: int, repeats: int) -> float:
+def product_floor_ms(
+    convs: list[ConvProducts], threads: int, repeats: int, device: str = "cpu"
+) -> float:
     """Forward time of the bare products alone, each convolution in its faster design."""
     torch.set_num_threads(threads)
     return sum(
-        min(products_ms(c.per_offset, repeats), products_ms(c.gathered, repeats)) for c in convs
+        min(products_ms(c.per_offset, repeats, device), products_ms(c.gathered, repeats, device))
+        for c in convs
     )
 
 
-def products_runner(products: list[Product]) -> Callable[[], None]:
-    """A callable that runs the bare products one after another (as :func:`products_ms`)."""
+def products_runner(products: list[Product], device: str = "cpu") -> Callable[[], None]:
+    """A callable that runs the bare products one after another.
+
+    Every product has its own right-hand side (as the weights of distinct offsets and
+    layers), while the left-hand sides share one scratch buffer, as freshly gathered rows
+    would be in the caches: a lower bound for the products of a real convolution.
+    """
     gen = torch.Generator().manual_seed(0)
-    lhs = torch.randn(max(m * k for m, k, _ in products), generator=gen)
-    out = torch.empty(max(m * n for m, _, n in products))
+    lhs = torch.randn(max(m * k for m, k, _ in products), generator=gen).to(device)
+    out = torch.empty(max(m * n for m, _, n in products), device=device)
     operands = [
-        (lhs[: m * k].view(m, k), torch.randn(k, n, generator=gen), out[: m * n].view(m, n))
+        (
+            lhs[: m * k].view(m, k),
+            torch.randn(k, n, generator=gen).to(device),
+            out[: m * n].view(m, n),
+        )
         for m, k, n in products
     ]
 
     def run() -> None:
         for a, b, dst in operands:
             torch.mm(a, b, out=dst)
+        synchronize(device)
 
     return run
 
 
-def floor_products(convs: list[ConvProducts], threads: int, backward: bool) -> list[Product]:
+def floor_products(
+    convs: list[ConvProducts], threads: int, backward: bool, device: str = "cpu"
+) -> list[Product]:
     """The products of the floor: each convolution in its faster design (timed once), plus,
     with ``backward``, the input-gradient and weight-gradient product of each of them (no
     input gradient for the layer reading the network input)."""
     torch.set_num_threads(threads)
     products: list[Product] = []
     for conv in convs:
-        design = min((conv.per_offset, conv.gathered), key=lambda p: products_ms(p, 3))
+        design = min((conv.per_offset, conv.gathered), key=lambda p: products_ms(p, 3, device))
         products += design
         if backward:
             if not conv.first:
@@ -490,15 +501,15 @@ def floor_products(convs: list[ConvProducts], threads: int, backward: bool) -> l
 
 
 def network_against_floor(
-    net: Impl, convs: list[ConvProducts], repeats: int
+    net: Impl, convs: list[ConvProducts], repeats: int, device: str = "cpu"
 ) -> dict[str, tuple[float, float, list[float]]]:
     """Per phase (fwd, fwdbwd): median network ms, median floor ms and the per-round
     ratios, the network and its floor timed back to back (alternating order) in every
     round so that both see the same machine load."""
     torch.set_num_threads(net.threads)
     floors = {
-        "fwd": products_runner(floor_products(convs, net.threads, backward=False)),
-        "fwdbwd": products_runner(floor_products(convs, net.threads, backward=True)),
+        "fwd": products_runner(floor_products(convs, net.threads, False, device), device),
+        "fwdbwd": products_runner(floor_products(convs, net.threads, True, device), device),
     }
     out = {}
     for phase, floor in floors.items():
@@ -516,36 +527,44 @@ def network_against_floor(
     return out
 
 
-def dense_matmul_rate(threads: int, repeats: int) -> float:
+def dense_matmul_rate(threads: int, repeats: int, device: str = "cpu") -> float:
     """GFLOP/s of this machine's dense float32 matrix product at ``threads`` (the best of
     a few well-shaped sizes, medians over ``repeats``): an upper bound for any product."""
     torch.set_num_threads(threads)
     best = 0.0
     gen = torch.Generator().manual_seed(0)
     for m, k, n in ((4096, 512, 512), (2048, 1024, 1024), (2058, 864, 128)):
-        a, b = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
-        out = torch.empty(m, n)
-        ms = median_ms(lambda a=a, b=b, out=out: torch.mm(a, b, out=out), repeats)
+        a = torch.randn(m, k, generator=gen).to(device)
+        b = torch.randn(k, n, generator=gen).to(device)
+        out = torch.empty(m, n, device=device)
+        ms = median_ms(lambda a=a, b=b, out=out: torch.mm(a, b, out=out), repeats, device)
         best = max(best, 2 * m * k * n / ms / 1e6)
     return best
 
 
-def network_impls(coords: Tensor) -> list[Impl]:
+def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
+    """The network's forward and forward+backward at 1 and 2 threads (CPU), or on
+    ``device`` (CUDA: one entry, synchronised)."""
     torch.manual_seed(0)
-    net = MinkUNeXtVineShape()
-    ones = torch.ones(coords.shape[0], 1)
+    net = MinkUNeXtVineShape().to(device)
+    coords = coords.to(device)
+    ones = torch.ones(coords.shape[0], 1, device=device)
 
     def forward() -> None:
         net.eval()
         with torch.no_grad():
             net(SparseTensor(coords, ones))
+        synchronize(device)
 
     def forward_backward() -> None:
         net.train()
         net.zero_grad(set_to_none=True)
         net(SparseTensor(coords, ones)).sum().backward()
+        synchronize(device)
 
     phases = {"fwd": forward, "fwdbwd": forward_backward}
+    if device != "cpu":
+        return [Impl(f"ours-{device}", 2, phases)]
     return [Impl(f"ours-{t}t", t, phases) for t in (1, 2)]
 
 
@@ -568,7 +587,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-reference", action="store_true", help="skip the reference")
     parser.add_argument("--no-spconv-2t", action="store_true", help="skip spconv at 2 threads")
     parser.add_argument("--network-only", action="store_true", help="only the network figures")
+    parser.add_argument(
+        "--device", default="cpu", help="device of the network figures (cuda needs --network-only)"
+    )
     args = parser.parse_args(argv)
+    if args.device != "cpu" and not args.network_only:
+        parser.error("--device other than cpu measures the network only: add --network-only")
     repeats = 3 if args.quick else args.repeats
     sizes = {n: v for n, v in SIZES.items() if not (args.quick and n > 20_000)}
     if args.network_only:
@@ -639,7 +663,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  -> targets {'met' if met else 'NOT met'}")
 
     net_coords = vineyard_coords(NETWORK_VOXELS, 0.6, points)
-    impls = network_impls(net_coords)
+    impls = network_impls(net_coords, args.device)
     net = interleaved(impls, ("fwd", "fwdbwd"), repeats)
     n_params = sum(p.numel() for p in MinkUNeXtVineShape().parameters())
     print(
@@ -649,30 +673,32 @@ def main(argv: list[str] | None = None) -> int:
     )
     for impl in impls:
         t = net[impl.name]
-        print(f"  {impl.threads} thread(s): forward {t['fwd']:6.1f} ms, "
+        where = f"{impl.threads} thread(s)" if args.device == "cpu" else args.device
+        print(f"  {where}: forward {t['fwd']:6.1f} ms, "
               f"forward+backward {t['fwdbwd']:6.1f} ms")  # fmt: skip
     torch.manual_seed(0)
-    convs = network_products(MinkUNeXtVineShape(), net_coords)
+    convs = network_products(MinkUNeXtVineShape().to(args.device), net_coords.to(args.device))
     macs_fwd = sum(c.multiply_adds for c in convs)
     # backward: an input and a weight gradient per convolution (no input gradient for the
     # first, which reads the constant network input)
     macs_bwd = 2 * macs_fwd - sum(c.multiply_adds for c in convs if c.first)
     gf_fwd, gf_fb = 2e-9 * macs_fwd, 2e-9 * (macs_fwd + macs_bwd)
-    rate = dense_matmul_rate(2, repeats)
-    floor = product_floor_ms(convs, 2, repeats)
+    on = "at 2 threads" if args.device == "cpu" else f"on {args.device}"
+    rate = dense_matmul_rate(2, repeats, args.device)
+    floor = product_floor_ms(convs, 2, repeats, args.device)
     print(
         f"  work (exact pairs): {gf_fwd:.2f} GFLOP of convolution products per forward, "
         f"{gf_fb:.2f} per forward+backward. At this machine's dense matmul rate, measured "
-        f"now ({rate:.0f} GFLOP/s at 2 threads), they would take {1e3 * gf_fwd / rate:.1f} ms "
+        f"now ({rate:.0f} GFLOP/s {on}), they would take {1e3 * gf_fwd / rate:.1f} ms "
         f"and {1e3 * gf_fb / rate:.1f} ms. The forward's bare products in their real shapes "
         f"(per offset or all offsets gathered, whichever is faster per layer; no gather, no "
-        f"scatter) take {floor:.1f} ms at 2 threads."
+        f"scatter) take {floor:.1f} ms {on}."
     )
     two = next(impl for impl in impls if impl.threads == 2)
-    against = network_against_floor(two, convs, repeats)
+    against = network_against_floor(two, convs, repeats, args.device)
     print(
         f"  the network against its bare-products floor, back to back in each of {repeats} "
-        "rounds (2 threads):"
+        f"rounds ({on}):"
     )
     for phase, label, goal, work in (
         ("fwd", "forward", 1.5, gf_fwd),
