@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     dev_desc, dev_grads = run(model, batch, args.device)
     failures = []
     pairs = [("descriptors", cpu_desc, dev_desc)]
-    pairs += [(f"gradient {i}", a, b) for i, (a, b) in enumerate(zip(cpu_grads, dev_grads))]
+    grads = zip(cpu_grads, dev_grads, strict=False)  # the counts are compared below
+    pairs += [(f"gradient {i}", a, b) for i, (a, b) in enumerate(grads)]
     if len(cpu_grads) != len(dev_grads):
         failures.append(f"{len(cpu_grads)} gradients on the CPU, {len(dev_grads)} on the device")
     worst = 0.0
