@@ -119,6 +119,9 @@ def main() -> None:
     parser.add_argument(
         "--threads", type=int, default=1, help="torch / faiss threads (the localizer default)"
     )
+    parser.add_argument(
+        "--product-workers", type=int, default=2, help="sparse product workers (the default)"
+    )
     parser.add_argument("--preset", default="tiny", help="simulator preset for the pairs")
     parser.add_argument("--rerank-k", type=int, default=25)
     parser.add_argument(
@@ -126,7 +129,10 @@ def main() -> None:
     )
     parser.add_argument("--load-seconds", type=float, default=300.0, help="their time limit")
     parser.add_argument(
-        "--thread-counts", default="1,2", help="torch threads compared in steadiness mode"
+        "--thread-counts",
+        default="1,2,1+2",
+        help="settings compared in steadiness mode: N torch threads, or 1+2 (one torch "
+        "thread and two product workers)",
     )
     args = parser.parse_args()
 
@@ -134,11 +140,12 @@ def main() -> None:
 
     from vinelpr.config import FusionConfig
     from vinelpr.localize import STAGES, Localizer, summarize_latency
+    from vinelpr.localize.localizer import set_inference_threads
     from vinelpr.models import ModelDescriber, build_model
     from vinelpr.rerank import RerankHead
     from vinelpr.retrieval import IndexConfig, faiss_available
 
-    torch.set_num_threads(args.threads)
+    set_inference_threads(args.threads, args.product_workers)
     torch.manual_seed(0)
     pairs, extrinsic = simulated_pairs(args.preset, args.pairs)
     model = build_model("minkunext_vine").eval()
@@ -150,7 +157,7 @@ def main() -> None:
         f"fused MinkUNeXt-VINE ({sum(p.numel() for p in model.parameters()):,} parameters, "
         f"{model.descriptor_dim}-d) + (q, d) head over top {args.rerank_k}; {len(pairs)} "
         f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
-        f"{args.threads} threads"
+        f"{args.threads} torch thread(s), {args.product_workers} product worker(s)"
     )
 
     def make_localizer(num: int, threads: int) -> Localizer:
@@ -200,7 +207,9 @@ def steadiness(args: argparse.Namespace, size: int, make_localizer, measure) -> 
     """p50 / p95 idle and under ``args.load`` busy processes, per torch thread count."""
     import torch
 
-    counts = [int(c) for c in args.thread_counts.split(",") if c.strip()]
+    from vinelpr.sparse.workers import set_product_workers
+
+    settings = [c.strip() for c in args.thread_counts.split(",") if c.strip()]
     policy = os.environ.get("OMP_WAIT_POLICY", "(unset: the OpenMP default)")
     print(
         f"map of {size} scans; {args.load} busy background process(es) on "
@@ -210,19 +219,22 @@ def steadiness(args: argparse.Namespace, size: int, make_localizer, measure) -> 
         f"{'threads':>7}  {'idle p50':>8}  {'idle p95':>8}  {'loaded p50':>10}  "
         f"{'loaded p95':>10}  {'loaded/idle p95':>15}  {'<=2x':>4}"
     )
-    for threads in counts:
-        torch.set_num_threads(threads)
-        localizer = make_localizer(size, threads)
+    for setting in settings:
+        threads, _, workers = setting.partition("+")
+        torch.set_num_threads(int(threads))
+        set_product_workers(int(workers or 1))
+        localizer = make_localizer(size, int(threads))
         idle = measure(localizer)["total"]
         with busy_processes(args.load, args.load_seconds):
             loaded = measure(localizer)["total"]
         ratio = loaded["p95"] / idle["p95"]
         print(
-            f"{threads:>7d}  {idle['median']:>8.1f}  {idle['p95']:>8.1f}  "
+            f"{setting:>7}  {idle['median']:>8.1f}  {idle['p95']:>8.1f}  "
             f"{loaded['median']:>10.1f}  {loaded['p95']:>10.1f}  {ratio:>15.2f}  "
             f"{'yes' if ratio <= 2 else 'no':>4}"
         )
-    print("milliseconds per scan pair, end to end")
+    set_product_workers(1)
+    print("milliseconds per scan pair, end to end; 1+2: one torch thread, two product workers")
 
 
 if __name__ == "__main__":

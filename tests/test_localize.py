@@ -291,19 +291,27 @@ def test_cli_on_a_ros_bag(setup: dict[str, Path], tmp_path: Path) -> None:
     assert (tmp_path / "bag_pr.png").is_file() and (tmp_path / "bag_trajectory.png").is_file()
 
 
-def test_loading_a_map_sets_one_inference_thread_unless_told(setup: dict[str, Path]) -> None:
+def test_loading_a_map_sets_one_thread_and_two_product_workers_unless_told(setup: dict[str, Path]) -> None:
     import torch
+
+    import os
+
+    from vinelpr.sparse.workers import product_workers, set_product_workers
 
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
         Localizer.load(setup["bundle"])
-        assert torch.get_num_threads() == 1  # steady under load (bench_localize --load)
+        # steady under load (bench_localize --load): one torch thread, two product workers
+        assert torch.get_num_threads() == 1
+        assert product_workers() == min(2, os.cpu_count() or 1)
         torch.set_num_threads(2)
-        Localizer.load(setup["bundle"], threads=None)
-        assert torch.get_num_threads() == 2
+        set_product_workers(1)
+        Localizer.load(setup["bundle"], threads=None, product_workers=None)
+        assert torch.get_num_threads() == 2 and product_workers() == 1
     finally:
         torch.set_num_threads(before)
+        set_product_workers(1)
 
 
 def test_queued_scans_localised_together_match_one_by_one(setup: dict[str, Path]) -> None:

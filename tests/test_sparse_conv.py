@@ -598,3 +598,41 @@ def test_cuda_conv_matches_dense(k: int) -> None:
         x.feats,
         conv.weight,
     )
+
+
+# --------------------------------------------------------------------------- workers
+
+
+@pytest.mark.parametrize("algorithm", ["auto", "pairs", "im2col"])
+def test_two_product_workers_give_bit_identical_outputs(monkeypatch, algorithm: str) -> None:
+    from vinelpr.sparse import workers
+
+    monkeypatch.setattr(workers, "MIN_SPLIT_WORK", 0)  # split even these small layers
+    splits = []
+    real_run_split = workers.run_split
+
+    def counting(run, items, work):
+        splits.append(len(items))
+        return real_run_split(run, items, work)
+
+    monkeypatch.setattr("vinelpr.sparse.functional.run_split", counting)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        # enough voxels for several im2col blocks (about 2,500 output rows each here)
+        coords = random_coords(31, (4000, 2500), extent=20)
+        x = SparseTensor(coords, feats_for(coords.shape[0], 8, 1).float())
+        convs = [Conv3d(8, 24, 3, algorithm=algorithm), Conv3d(8, 16, 2, stride=2)]
+        with torch.inference_mode():
+            serial = [conv(x).feats for conv in convs]
+            workers.set_product_workers(2)
+            split = [conv(x).feats for conv in convs]
+        assert workers.product_workers() == 2
+        for a, b in zip(serial, split, strict=True):
+            assert torch.equal(a, b)
+        assert any(count >= 2 for count in splits)
+    finally:
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="1 or 2"):
+        workers.set_product_workers(3)

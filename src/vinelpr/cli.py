@@ -834,6 +834,14 @@ def map_info(bundle: Path) -> None:
     help="Torch threads for the per-scan forward; 1 stays steady when other processes "
     "load the CPU (benchmarks/bench_localize.py --load 2 measures it).",
 )
+@click.option(
+    "--product-workers",
+    type=click.IntRange(1, 2),
+    default=2,
+    show_default=True,
+    help="Threads sharing the sparse convolutions' products (with --threads 1: both cores "
+    "used, steady under load).",
+)
 @_friendly_errors
 def localize(
     bundle: Path,
@@ -845,13 +853,14 @@ def localize(
     out: Path,
     device: str,
     threads: int,
+    product_workers: int,
 ) -> None:
     """Localise every scan of SOURCE against the map BUNDLE; write one CSV row per scan."""
     from vinelpr.io.bags import parse_topic_mapping
     from vinelpr.localize import localize_source
-    from vinelpr.utils import set_num_threads
+    from vinelpr.localize.localizer import set_inference_threads
 
-    set_num_threads(threads)
+    set_inference_threads(threads, product_workers)
     localize_source(
         bundle,
         source,

@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from vinelpr.retrieval import IndexConfig
 
 __all__ = [
+    "DEFAULT_PRODUCT_WORKERS",
     "DEFAULT_THREADS",
     "DEFAULT_THRESHOLD",
     "DEFAULT_TOP_K",
@@ -46,15 +47,19 @@ __all__ = [
     "Localizer",
     "Match",
     "Query",
+    "set_inference_threads",
 ]
 
 DEFAULT_THRESHOLD = 0.5
 DEFAULT_TOP_K = 10
-#: Torch intra-op threads for per-scan inference. One thread is as fast as two on an idle
-#: 2-core machine and stays within about 2x when other processes keep the cores busy,
-#: where a two-thread team waits at its barriers and loses 10-20x
+#: Torch intra-op threads for per-scan inference, and sparse product workers (threads
+#: that share the convolutions' per-offset products, :mod:`vinelpr.sparse.workers`). On
+#: 2 cores, one torch thread with two product workers is as fast as two torch threads
+#: when idle and stays within 1.5x of that when other processes keep both cores busy,
+#: where a two-thread OpenMP team waits at its barriers and loses about 8x
 #: (``benchmarks/bench_localize.py --load 2``).
 DEFAULT_THREADS = 1
+DEFAULT_PRODUCT_WORKERS = 2
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,17 @@ class Query:
     cloud: np.ndarray | None = None
     timestamp: int | None = None
     pairing_ms: float = 0.0
+
+
+def set_inference_threads(threads: int | None, product_workers: int | None) -> None:
+    """Torch intra-op threads and sparse product workers (each None: left as they are;
+    product workers beyond the machine's cores are not used)."""
+    from vinelpr.sparse.workers import set_product_workers
+    from vinelpr.utils import set_num_threads
+
+    set_num_threads(threads)
+    if product_workers is not None:
+        set_product_workers(max(1, min(int(product_workers), os.cpu_count() or 1, 2)))
 
 
 class LocalizeError(VinelprError):
@@ -196,13 +212,13 @@ class Localizer:
         top_k: int = DEFAULT_TOP_K,
         index: IndexConfig | str | None = None,
         threads: int | None = DEFAULT_THREADS,
+        product_workers: int | None = DEFAULT_PRODUCT_WORKERS,
     ) -> Localizer:
         """Load a ``.vlmap`` bundle (checked) and ready it for queries. ``threads`` sets
-        torch's intra-op threads for the process (:data:`DEFAULT_THREADS`; None keeps
-        the current setting)."""
-        from vinelpr.utils import set_num_threads
-
-        set_num_threads(threads)
+        torch's intra-op threads for the process and ``product_workers`` the sparse
+        product workers (:data:`DEFAULT_THREADS`, :data:`DEFAULT_PRODUCT_WORKERS`, capped
+        at the cores; None keeps the current setting)."""
+        set_inference_threads(threads, product_workers)
         return cls.from_bundle(
             read_bundle(path), device, threshold=threshold, top_k=top_k, index=index
         )

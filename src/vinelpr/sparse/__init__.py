@@ -22,6 +22,7 @@ from vinelpr.sparse.ops import cat
 from vinelpr.sparse.pooling import GeM, global_avg_pool, global_max_pool
 from vinelpr.sparse.quantize import collate, sparse_quantize
 from vinelpr.sparse.tensor import CoordinateManager, SparseTensor
+from vinelpr.sparse.workers import product_workers, set_product_workers
 
 __all__ = [
     "GELU",
@@ -42,5 +43,7 @@ __all__ = [
     "global_avg_pool",
     "global_max_pool",
     "kernel_offsets",
+    "product_workers",
+    "set_product_workers",
     "sparse_quantize",
 ]

@@ -41,6 +41,7 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import KernelMap, ParentMap
+from vinelpr.sparse.workers import run_split
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
 #: with more threads the blocks grow, so each parallel operation has enough work).
@@ -183,9 +184,13 @@ def _pairs_forward_joined(
     n = in_idx.numel()
     g = _gather(x, in_idx, x.new_empty((n, c_in)))
     y = x.new_empty((n, c_out))
-    for j, k in enumerate(offsets):
-        s, e = bounds[j], bounds[j + 1]
-        torch.mm(g[s:e], weight[k], out=y[s:e])
+
+    def products(items: Sequence[int]) -> None:
+        for j in items:
+            s, e = bounds[j], bounds[j + 1]
+            torch.mm(g[s:e], weight[offsets[j]], out=y[s:e])
+
+    run_split(products, range(len(offsets)), n * c_in * c_out)
     out.index_add_(0, out_idx, y)
 
 
@@ -287,11 +292,16 @@ def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan:
     xp = _padded(x)
     n_out = sides.n_out
     rows = _block_rows(m * c_in * x.element_size(), n_out, x.device)
-    buf = x.new_empty((rows * m, c_in))
-    for s in range(0, n_out, rows):
-        e = min(n_out, s + rows)
-        cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
-        out[s:e].addmm_(cols.view(e - s, m * c_in), w)
+    starts = range(0, n_out, rows)
+
+    def blocks(items: Sequence[int]) -> None:
+        buf = x.new_empty((rows * m, c_in))  # one scratch buffer per thread
+        for s in items:
+            e = min(n_out, s + rows)
+            cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
+            out[s:e].addmm_(cols.view(e - s, m * c_in), w)
+
+    run_split(blocks, starts, n_out * m * c_in * c_out)
 
 
 def _gather_weight_grad_from_columns(
@@ -354,6 +364,20 @@ def _gather_backward(
 # --------------------------------------------------------------------------- function
 
 
+def _centre_product(out: Tensor, x: Tensor, weight: Tensor) -> None:
+    """``out = x @ weight`` (the identity offset of a submanifold map), in two row halves
+    over the product workers when they are on."""
+    n = x.shape[0]
+    halves = [(0, n // 2), (n // 2, n)] if n >= 2 else [(0, n)]
+
+    def products(items: Sequence[int]) -> None:
+        for j in items:
+            s, e = halves[j]
+            torch.mm(x[s:e], weight, out=out[s:e])
+
+    run_split(products, range(len(halves)), n * weight.shape[0] * weight.shape[1])
+
+
 class SparseConv(Function):
     """Convolution over a :class:`KernelMap` with separate forward and backward plans."""
 
@@ -375,7 +399,8 @@ class SparseConv(Function):
         ident = kmap.identity_offset
         plan = _with_centre(sides, forward_plan)
         if ident is not None and ident not in plan:
-            out = torch.mm(x, weight[ident])
+            out = x.new_empty((sides.n_out, weight.shape[2]))
+            _centre_product(out, x, weight[ident])
         else:
             out = x.new_zeros((sides.n_out, weight.shape[2]))
         if plan:
