@@ -291,10 +291,10 @@ def test_cli_on_a_ros_bag(setup: dict[str, Path], tmp_path: Path) -> None:
     assert (tmp_path / "bag_pr.png").is_file() and (tmp_path / "bag_trajectory.png").is_file()
 
 
-def test_loading_a_map_sets_one_thread_and_two_product_workers_unless_told(setup: dict[str, Path]) -> None:
-    import torch
-
+def test_loading_a_map_sets_one_thread_and_two_product_workers(setup: dict[str, Path]) -> None:
     import os
+
+    import torch
 
     from vinelpr.sparse.workers import product_workers, set_product_workers
 
