@@ -636,3 +636,18 @@ def test_two_product_workers_give_bit_identical_outputs(monkeypatch, algorithm: 
         torch.set_num_threads(before)
     with pytest.raises(ValueError, match="1 or 2"):
         workers.set_product_workers(3)
+
+
+def test_a_forked_child_starts_with_one_product_worker() -> None:
+    import multiprocessing
+
+    from vinelpr.sparse import workers
+
+    workers.set_product_workers(2)
+    try:
+        context = multiprocessing.get_context("fork")
+        with context.Pool(1) as pool:
+            assert pool.apply(workers.product_workers) == 1
+        assert workers.product_workers() == 2
+    finally:
+        workers.set_product_workers(1)

@@ -11,6 +11,7 @@ to the serial order. A waiting thread sleeps instead of spinning.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -38,6 +39,16 @@ def set_product_workers(workers: int) -> int:
             max_workers=workers - 1, thread_name_prefix="vinelpr", initializer=_one_thread
         )
     return previous
+
+
+def _reset_in_child() -> None:
+    """A forked child has no helper thread: it starts with one product worker."""
+    _State.workers = 1
+    _State.pool = None
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_reset_in_child)
 
 
 def _one_thread() -> None:
