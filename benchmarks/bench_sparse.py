@@ -120,9 +120,15 @@ class Impl:
 PHASES = ("map", "fwd", "fwdbwd")
 
 
-def interleaved(impls: list[Impl], phases: tuple[str, ...], repeats: int) -> dict[str, dict]:
+#: Per-round times (ms) of the last :func:`interleaved` call: impl -> phase -> samples.
+Samples = dict[str, dict[str, list[float]]]
+
+
+def interleaved(
+    impls: list[Impl], phases: tuple[str, ...], repeats: int, samples_out: Samples | None = None
+) -> dict[str, dict]:
     """Median ms of every (impl, phase), the impls timed round-robin within each round so
-    that they see the same machine load."""
+    that they see the same machine load; ``samples_out`` receives the per-round times."""
     out: dict[str, dict[str, float]] = {i.name: {} for i in impls}
     for phase in phases:
         runners = [i for i in impls if phase in i.phases]
@@ -139,7 +145,17 @@ def interleaved(impls: list[Impl], phases: tuple[str, ...], repeats: int) -> dic
                 samples[impl.name].append(time.perf_counter() - t0)
         for name, values in samples.items():
             out[name][phase] = 1e3 * statistics.median(values)
+            if samples_out is not None:
+                samples_out.setdefault(name, {})[phase] = [1e3 * v for v in values]
     return out
+
+
+def round_ratio(samples: Samples, slow: str, fast: str, phase: str) -> tuple[float, float, float]:
+    """Median, min and max over the rounds of ``slow`` / ``fast`` timed in the same round."""
+    ratios = [
+        a / b for a, b in zip(samples[slow][phase], samples[fast][phase], strict=True) if b > 0
+    ]
+    return statistics.median(ratios), min(ratios), max(ratios)
 
 
 # --------------------------------------------------------------------------- ours
@@ -608,6 +624,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"spconv not available ({why}); install the 'bench' extra to compare with it")
     points = vineyard_points()
     rows: list[tuple[int, tuple[int, int, int], list[Impl], dict[str, dict[str, float]]]] = []
+    row_samples: list[Samples] = []
     for n, voxel in sizes.items():
         coords = vineyard_coords(n, voxel, points)
         for layer in LAYERS:
@@ -622,7 +639,9 @@ def main(argv: list[str] | None = None) -> int:
             if not args.no_reference:
                 impls.append(reference_impl(coords, layer, weight, 2))
             rounds = repeats if n < 80_000 or args.quick else args.repeats_large
-            rows.append((n, layer, impls, interleaved(impls, PHASES, rounds)))
+            samples: Samples = {}
+            rows.append((n, layer, impls, interleaved(impls, PHASES, rounds, samples)))
+            row_samples.append(samples)
             print(f"  measured N={n} {c_in}->{c_out} k{k}", file=sys.stderr, flush=True)
 
     if rows:
@@ -641,15 +660,22 @@ def main(argv: list[str] | None = None) -> int:
             f" {'map 1t':>8} {'ref/ours f+b 2t':>16}"
         )
         worst = [math.inf] * 4
-        for n, layer, _, t in rows:
-            s1, o1, o2 = t["spconv-1t"], t["ours-1t"], t["ours-2t"]
-            vals = [
-                s1["fwd"] / o2["fwd"],
-                s1["fwdbwd"] / o2["fwdbwd"],
-                s1["fwd"] / o1["fwd"],
-                s1["fwdbwd"] / o1["fwdbwd"],
+        spreads: list[str] = []
+        for (n, layer, _, t), samples in zip(rows, row_samples, strict=True):
+            s1, o1 = t["spconv-1t"], t["ours-1t"]
+            per_round = [
+                round_ratio(samples, "spconv-1t", "ours-2t", "fwd"),
+                round_ratio(samples, "spconv-1t", "ours-2t", "fwdbwd"),
+                round_ratio(samples, "spconv-1t", "ours-1t", "fwd"),
+                round_ratio(samples, "spconv-1t", "ours-1t", "fwdbwd"),
             ]
+            vals = [median for median, _, _ in per_round]
+            spreads.append(
+                f"{n:>6} {layer[0]}->{layer[1]} k{layer[2]}: "
+                + ", ".join(f"{lo:.2f}-{hi:.2f}x" for _, lo, hi in per_round)
+            )
             worst = [min(w, v) for w, v in zip(worst, vals, strict=True)]
+            o2 = t["ours-2t"]
             ref = t.get("reference-2t")
             ref_ratio = f"{ref['fwdbwd'] / o2['fwdbwd']:.2f}x" if ref else "-"
             name = f"{layer[0]}->{layer[1]} k{layer[2]}"
@@ -661,6 +687,12 @@ def main(argv: list[str] | None = None) -> int:
         met = worst[0] >= 1.3 and worst[1] >= 1.3 and worst[2] >= 1.0 and worst[3] >= 1.0
         print(f"{'worst':>20} " + " ".join(f"{w:7.2f}x" for w in worst), end="")
         print(f"  -> targets {'met' if met else 'NOT met'}")
+        print(
+            "ratio cells: medians over the rounds of the ratio within each round; their "
+            "spread (min-max over the rounds, same columns):"
+        )
+        for line in spreads:
+            print(f"  {line}")
 
     net_coords = vineyard_coords(NETWORK_VOXELS, 0.6, points)
     impls = network_impls(net_coords, args.device)
