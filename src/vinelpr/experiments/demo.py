@@ -26,6 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from vinelpr.experiments.catalog import inputs_label
+from vinelpr.experiments.evaluate import head_stem
 from vinelpr.experiments.reproduce import ReproduceResult, reproduce, shown_path
 from vinelpr.experiments.workspace import Workspace
 from vinelpr.utils import atomic_write_text
@@ -147,15 +149,18 @@ def run_demo(
     atomic_write_text(tables / "demo.txt", f"{TABLE_TITLE}\n{table}\n")
     _copy_evaluation_tables(result, tables)
     echo("")
-    epochs = _kept_epochs(ws)
+    # the trained runs and heads (all reused from the reproduction above)
+    runs = {sensor: ws.model("minkunext_vine", sensor) for sensor in DEMO_SENSORS}
+    heads = {sensor: ws.head(run, list(DEMO_HEAD_INPUTS)) for sensor, run in runs.items()}
+    epochs = _kept_epochs(ws, runs)
     echo("checkpoints used (best.pt, chosen on the validation zones of the training runs):")
     for line in epochs:
         echo(f"  {line}")
     atomic_write_text(tables / "epochs.txt", "\n".join(epochs) + "\n")
     echo("")
     echo(f"report: {shown_path(result.report)}")
-    bundle = _write_map(ws, root, Path(out) / "site.vlmap")
-    names = link_readable_names(ws)
+    bundle = _write_map(runs["fused"], heads["fused"], root, Path(out) / "site.vlmap")
+    names = link_readable_names(ws.models_dir, runs, heads)
     echo(f"localisation map: {shown_path(bundle)}")
     echo("")
     echo("next (the README's walkthrough continues from here):")
@@ -168,7 +173,7 @@ def _copy_evaluation_tables(result: ReproduceResult, folder: Path) -> None:
     """``evaluate_<sensor>.txt``: the table `vinelpr evaluate --rerank` prints for each
     sensor's model with its head (copied from the evaluation the demo table was read from)."""
     table = _rerank_table(result)
-    column = ", ".join(DEMO_HEAD_INPUTS)
+    column = inputs_label(DEMO_HEAD_INPUTS)
     for sensor in table.rows:
         cell = table.cells.get((sensor, column))
         source = None if cell is None else Path(cell.source).parent / "table.txt"
@@ -176,15 +181,14 @@ def _copy_evaluation_tables(result: ReproduceResult, folder: Path) -> None:
             atomic_write_text(folder / f"evaluate_{sensor}.txt", source.read_text("utf-8"))
 
 
-def _kept_epochs(ws: Workspace) -> list[str]:
+def _kept_epochs(ws: Workspace, runs: dict[str, Path]) -> list[str]:
     """One line per sensor: which epoch its checkpoint holds and why."""
     import json
 
     from vinelpr.training.logbook import kept_epoch
 
     lines = []
-    for sensor in DEMO_SENSORS:
-        run_dir = ws.model("minkunext_vine", sensor)
+    for sensor, run_dir in runs.items():
         config = ws.training_config("minkunext_vine", sensor, None, "tempo_vine")
         try:
             rows = json.loads((run_dir / "metrics.json").read_text(encoding="utf-8"))
@@ -196,16 +200,16 @@ def _kept_epochs(ws: Workspace) -> list[str]:
     return lines
 
 
-def link_readable_names(ws: Workspace) -> dict[str, Path]:
-    """``models/<sensor>`` links to each demo model's hashed run folder, and
+def link_readable_names(
+    models_dir: Path, runs: dict[str, Path], heads: dict[str, Path]
+) -> dict[str, Path]:
+    """``<models_dir>/<sensor>`` links to each sensor's hashed run folder, and
     ``rerank_q_d.pt`` (with its ``.sha256`` and ``.json``) beside the hashed head; returns
     sensor -> readable run path (the hashed folder where links are not possible)."""
-    models_dir = ws.models_dir
+    readable = head_stem(DEMO_HEAD_INPUTS)
     names: dict[str, Path] = {}
-    for sensor in DEMO_SENSORS:
-        run_dir = ws.model("minkunext_vine", sensor)
-        head = ws.head(run_dir, list(DEMO_HEAD_INPUTS))
-        readable = "rerank_" + "_".join(DEMO_HEAD_INPUTS)
+    for sensor, run_dir in runs.items():
+        head = heads[sensor]
         linked = _link(models_dir / sensor, Path(run_dir.name))
         for target, link in (
             (head.name, f"{readable}.pt"),
@@ -242,11 +246,12 @@ def _next_commands(
     """The walkthrough's commands with the demo's real paths."""
     fused = shown_path(names.get("fused", out / "models" / "fused"))
     results_csv = shown_path(out / "localize" / "results.csv")
+    head = head_stem(DEMO_HEAD_INPUTS)
     default_data = Path("runs/demo/data").resolve()
     retrain = "" if data.resolve() == default_data else f" --set data.root={shown_path(data)}"
     return [
         f"vinelpr evaluate {shown_path(out)} --sensor fused",
-        f"vinelpr evaluate {shown_path(out)} --sensor fused --rerank {fused}/rerank_q_d.pt",
+        f"vinelpr evaluate {shown_path(out)} --sensor fused --rerank {fused}/{head}.pt",
         f"vinelpr rerank train {fused} --inputs q,d,q-d",
         f"vinelpr map info {shown_path(bundle)}",
         f"vinelpr localize {shown_path(bundle)} --source {shown_path(run)} --out {results_csv}",
@@ -254,12 +259,11 @@ def _next_commands(
     ]
 
 
-def _write_map(ws: Workspace, root: Path, target: Path) -> Path:
-    """The fused model's map of run1 + run3 with its (q, d) head (kept when present)."""
+def _write_map(run_dir: Path, head: Path, root: Path, target: Path) -> Path:
+    """The map of run1 + run3 of the model in ``run_dir`` with its head (kept when newer
+    than both)."""
     from vinelpr.localize import build_map
 
-    run_dir = ws.model("minkunext_vine", "fused")
-    head = ws.head(run_dir, ["q", "d"])
     newest = max(p.stat().st_mtime for p in (run_dir / "done.json", head))
     if target.is_file() and target.stat().st_mtime >= newest:
         return target

@@ -27,6 +27,7 @@ __all__ = [
     "describe_cached",
     "evaluate_run",
     "evaluation_pairs",
+    "head_stem",
     "load_run",
     "load_scans",
     "protocol_pairs",
@@ -50,6 +51,12 @@ class LoadedRun:
     describer: object  # vinelpr.models.ModelDescriber
     #: the backbone's held-out validation zones ({"centres", "radius"}), None if unknown
     validation_zones: dict | None = None
+
+
+def head_stem(inputs: Sequence[str]) -> str:
+    """The file stem of a run's re-ranking head with ``inputs``: ``["q", "d", "q-d"]`` ->
+    ``rerank_q_d_qmd`` (``*`` becomes ``x``, ``-`` becomes ``m``)."""
+    return "rerank_" + "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
 
 
 def resolve_run_folder(path: str | Path, sensor: str | None = None) -> Path:
@@ -370,8 +377,7 @@ def train_run_rerank_head(
     from vinelpr.rerank import RerankTrainConfig
 
     loaded = load_run(resolve_run_folder(run_or_checkpoint, sensor), device)
-    name = "rerank_" + "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
-    target = out or loaded.run_dir / f"{name}.pt"
+    target = out or loaded.run_dir / f"{head_stem(inputs)}.pt"
     if out is not None:
         check_writable(target, "re-ranking head")
     config = RerankTrainConfig(

@@ -273,11 +273,10 @@ class Workspace:
 
     def head(self, run_dir: Path, inputs: Sequence[str]) -> Path:
         """The re-ranking head with ``inputs`` of a trained run: reused or trained."""
-        from vinelpr.experiments.evaluate import train_run_rerank_head
+        from vinelpr.experiments.evaluate import head_stem, train_run_rerank_head
 
         settings = self.scale.rerank
-        tag = "_".join(i.replace("*", "x").replace("-", "m") for i in inputs)
-        target = run_dir / f"rerank_{tag}-{_digest(settings.model_dump())}.pt"
+        target = run_dir / f"{head_stem(inputs)}-{_digest(settings.model_dump())}.pt"
         if target.is_file() and target.with_suffix(".json").is_file():
             return target
         start = time.perf_counter()
