@@ -69,14 +69,12 @@ def kept_epoch(rows: Sequence[dict[str, Any]], metric: str = "recall_at_1") -> K
     untrained = next((score(row) for row in rows if int(row.get("epoch", 0)) == 0), None)
     if not trained:
         raise ValueError("the metrics history holds no trained epoch")
-    scored = [(score(row), int(row["epoch"])) for row in trained if score(row) is not None]
+    scored = [(value, int(row["epoch"])) for row in trained if (value := score(row)) is not None]
     last_epoch = int(trained[-1]["epoch"])
     if not scored:
         return KeptEpoch(last_epoch, last_epoch, metric, None, None, untrained)
-    best_value, best_epoch = scored[0]
-    for value, epoch in scored[1:]:
-        if value is not None and best_value is not None and value > best_value:
-            best_value, best_epoch = value, epoch
+    # the first epoch of the highest score (a later tie does not replace it)
+    best_value, best_epoch = max(scored, key=lambda item: (item[0], -item[1]))
     return KeptEpoch(best_epoch, last_epoch, metric, best_value, scored[-1][0], untrained)
 
 
