@@ -204,6 +204,19 @@ def test_compute_table_counts_head_parameters_as_the_paper(reproduced) -> None:
     assert {r["size"] for r in backbones.rows} == {"full", "tiny"}
 
 
+def _rerun(out: Path, messages: list[str]):
+    """The mini reproduction again, into the folder ``out`` of the first run."""
+    return reproduce(
+        "mini",
+        scale="tiny",
+        out=out,
+        experiments_dir=out.parent / "experiments",
+        threads=1,
+        progress=False,
+        echo=messages.append,
+    )
+
+
 def test_second_run_reuses_everything_and_resumes_an_unfinished_model(reproduced) -> None:
     result, _ = reproduced
     before = (result.out / "results.csv").read_text()
@@ -212,15 +225,7 @@ def test_second_run_reuses_everything_and_resumes_an_unfinished_model(reproduced
     # an interrupted training: the model folder lost its completion mark
     (models[0] / "done.json").unlink()
     messages: list[str] = []
-    again = reproduce(
-        "mini",
-        scale="tiny",
-        out=result.out,
-        experiments_dir=result.out.parent / "experiments",
-        threads=1,
-        progress=False,
-        echo=messages.append,
-    )
+    again = _rerun(result.out, messages)
     assert any(m.startswith("resuming") for m in messages)
     assert not any(m.startswith("training") for m in messages)
     assert (models[0] / "done.json").is_file()
@@ -231,15 +236,7 @@ def test_second_run_reuses_everything_and_resumes_an_unfinished_model(reproduced
     # a run that computes nothing keeps the run time of the one that did, and says so
     computed = json.loads((again.out / "results.json").read_text())["context"]
     assert "train" in computed["run time"]
-    reprint = reproduce(
-        "mini",
-        scale="tiny",
-        out=result.out,
-        experiments_dir=result.out.parent / "experiments",
-        threads=1,
-        progress=False,
-        echo=messages.append,
-    )
+    reprint = _rerun(result.out, messages)
     context = json.loads((reprint.out / "results.json").read_text())["context"]
     assert context["run time"] == computed["run time"] and context["date"] == computed["date"]
     assert "everything was reused" in context["re-printed"]
