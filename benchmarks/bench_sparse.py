@@ -460,15 +460,21 @@ def products_ms(products: list[Product], repeats: int, device: str = "cpu") -> f
     return median_ms(products_runner(products, device), repeats, device)
 
 
-def product_floor_ms(
+Design = tuple[ConvProducts, list[Product], float]  # a convolution, its faster design, ms
+
+
+def faster_designs(
     convs: list[ConvProducts], threads: int, repeats: int, device: str = "cpu"
-) -> float:
-    """Forward time of the bare products alone, each convolution in its faster design."""
+) -> list[Design]:
+    """Each convolution's faster design (per offset or all offsets gathered) with its
+    forward time in ms; their times sum to the forward's bare-products floor."""
     torch.set_num_threads(threads)
-    return sum(
-        min(products_ms(c.per_offset, repeats, device), products_ms(c.gathered, repeats, device))
-        for c in convs
-    )
+    designs = []
+    for conv in convs:
+        timed = [(products_ms(p, repeats, device), p) for p in (conv.per_offset, conv.gathered)]
+        ms, design = min(timed, key=lambda item: item[0])
+        designs.append((conv, design, ms))
+    return designs
 
 
 def products_runner(products: list[Product], device: str = "cpu") -> Callable[[], None]:
@@ -498,16 +504,12 @@ def products_runner(products: list[Product], device: str = "cpu") -> Callable[[]
     return run
 
 
-def floor_products(
-    convs: list[ConvProducts], threads: int, backward: bool, device: str = "cpu"
-) -> list[Product]:
-    """The products of the floor: each convolution in its faster design (timed once), plus,
-    with ``backward``, the input-gradient and weight-gradient product of each of them (no
-    input gradient for the layer reading the network input)."""
-    torch.set_num_threads(threads)
+def floor_products(designs: list[Design], backward: bool) -> list[Product]:
+    """The products of the floor: each convolution in its faster design, plus, with
+    ``backward``, the input-gradient and weight-gradient product of each of them (no input
+    gradient for the layer reading the network input)."""
     products: list[Product] = []
-    for conv in convs:
-        design = min((conv.per_offset, conv.gathered), key=lambda p: products_ms(p, 3, device))
+    for conv, design, _ in designs:
         products += design
         if backward:
             if not conv.first:
@@ -517,15 +519,15 @@ def floor_products(
 
 
 def network_against_floor(
-    net: Impl, convs: list[ConvProducts], repeats: int, device: str = "cpu"
+    net: Impl, designs: list[Design], repeats: int, device: str = "cpu"
 ) -> dict[str, tuple[float, float, list[float]]]:
     """Per phase (fwd, fwdbwd): median network ms, median floor ms and the per-round
     ratios, the network and its floor timed back to back (alternating order) in every
     round so that both see the same machine load."""
     torch.set_num_threads(net.threads)
     floors = {
-        "fwd": products_runner(floor_products(convs, net.threads, False, device), device),
-        "fwdbwd": products_runner(floor_products(convs, net.threads, True, device), device),
+        "fwd": products_runner(floor_products(designs, backward=False), device),
+        "fwdbwd": products_runner(floor_products(designs, backward=True), device),
     }
     out = {}
     for phase, floor in floors.items():
@@ -717,7 +719,8 @@ def main(argv: list[str] | None = None) -> int:
     gf_fwd, gf_fb = 2e-9 * macs_fwd, 2e-9 * (macs_fwd + macs_bwd)
     on = "at 2 threads" if args.device == "cpu" else f"on {args.device}"
     rate = dense_matmul_rate(2, repeats, args.device)
-    floor = product_floor_ms(convs, 2, repeats, args.device)
+    designs = faster_designs(convs, 2, repeats, args.device)
+    floor = sum(ms for _, _, ms in designs)
     print(
         f"  work (exact pairs): {gf_fwd:.2f} GFLOP of convolution products per forward, "
         f"{gf_fb:.2f} per forward+backward. At this machine's dense matmul rate, measured "
@@ -727,7 +730,7 @@ def main(argv: list[str] | None = None) -> int:
         f"scatter) take {floor:.1f} ms {on}."
     )
     two = next(impl for impl in impls if impl.threads == 2)
-    against = network_against_floor(two, convs, repeats, args.device)
+    against = network_against_floor(two, designs, repeats, args.device)
     print(
         f"  the network against its bare-products floor, back to back in each of {repeats} "
         f"rounds ({on}):"
