@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from vinelpr.datasets import load_dataset, report
-from vinelpr.datasets.blt import read_blt
+from vinelpr.datasets.layouts import LAYOUTS
 from vinelpr.errors import DatasetError
 from vinelpr.io import latlon_to_utm, write_cloud
+
+read_blt = LAYOUTS["blt"].read
 
 S = 1_000_000_000
 T0 = 1_646_128_800 * S  # 2022-03-01 10:00:00 UTC

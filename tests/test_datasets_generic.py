@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from vinelpr.datasets import detect_layout, load_dataset, report
-from vinelpr.datasets.generic import read_generic
+from vinelpr.datasets.layouts import LAYOUTS
 from vinelpr.errors import DatasetError
 from vinelpr.io import write_cloud
+
+read_generic = LAYOUTS["generic"].read
 
 S = 1_000_000_000
 

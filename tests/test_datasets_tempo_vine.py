@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 
 from vinelpr.datasets import DatasetWarning, LoadReport, load_dataset, report
-from vinelpr.datasets.tempo_vine import parse_run_name, read_tempo_vine
+from vinelpr.datasets.layouts import LAYOUTS
+from vinelpr.datasets.layouts.tempo_vine import parse_run_name
 from vinelpr.errors import DatasetError, GpsError
 from vinelpr.io import latlon_to_utm, write_cloud
+
+read_tempo_vine = LAYOUTS["tempo_vine"].read
 
 S = 1_000_000_000  # one second in ns
 T0 = 1_739_613_600 * S  # 2025-02-15 10:00:00 UTC

@@ -23,8 +23,8 @@ from vinelpr.cli import main
 from vinelpr.config import load_config
 from vinelpr.datasets import load_dataset
 from vinelpr.datasets.fixture import make_fixture_dataset
+from vinelpr.datasets.layouts.tempo_vine import write_gps_csv
 from vinelpr.datasets.report import SCAN_IS_FOLDER
-from vinelpr.datasets.tempo_vine import write_gps_csv
 from vinelpr.errors import CloudFormatError, ConfigError, GpsError, VinelprError
 from vinelpr.io import read_cloud, utm_to_latlon
 from vinelpr.io.arrays import MAX_ARRAY_BYTES, load_npz

@@ -20,12 +20,12 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
+from vinelpr.datasets.importers import import_bag
 from vinelpr.errors import BagImportError, CloudFormatError, DatasetError, VinelprError
 from vinelpr.io.bags import (
     decode_livox_custom,
     decode_livox_raw,
     decode_pointcloud2,
-    import_bag,
     list_topics,
     navsat_fix_quality,
     parse_topic_mapping,

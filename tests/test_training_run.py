@@ -13,7 +13,8 @@ import yaml
 
 from vinelpr.config import load_config, validate_config
 from vinelpr.datasets.campaigns import write_campaigns_yaml
-from vinelpr.datasets.tempo_vine import gps_path, run_name, write_gps_csv, write_scan
+from vinelpr.datasets.layouts import get_layout
+from vinelpr.datasets.layouts.tempo_vine import run_name, write_gps_csv
 from vinelpr.errors import ConfigError
 from vinelpr.io import utm_to_latlon
 from vinelpr.training import TrainingRunConfig, run_training
@@ -54,6 +55,7 @@ def write_corridor_dataset(
     for ci, campaign in enumerate(DATES):
         for ri, run in enumerate(("run1", "run3")):
             folder = run_name(run, campaign, "vineyard")
+            run_id = get_layout("tempo_vine").checked_run("vineyard", folder)
             xs = np.arange(0.0, length + 1e-9, spacing) + rng.uniform(-0.2, 0.2)
             ys = 0.6 * ri + rng.normal(0.0, 0.1, len(xs))
             stamps = t0 + (ci * 10 + ri) * 10**12 + np.arange(len(xs)) * 10**9
@@ -69,10 +71,10 @@ def write_corridor_dataset(
                 )
                 cloud = np.vstack([local, ground])
                 cloud = np.column_stack([cloud, np.full(len(cloud), 10.0)]).astype(np.float32)
-                write_scan(root, "vineyard", folder, "livox", int(stamp), cloud)
+                get_layout("tempo_vine").write_scan(root, run_id, "livox", int(stamp), cloud)
             lat, lon = utm_to_latlon(ORIGIN[0] + xs, ORIGIN[1] + ys, "32N")
             write_gps_csv(
-                gps_path(root, "vineyard", folder),
+                get_layout("tempo_vine").gps_file(root, run_id),
                 stamps,
                 lat,
                 lon,

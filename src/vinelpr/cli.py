@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import errno
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import wraps
 from pathlib import Path
 from typing import Any, TypeVar
@@ -45,6 +45,33 @@ _OS_HINTS = {
     errno.EISDIR: "a folder stands where a file is needed: choose another path",
     errno.ENOENT: "check that the path exists",
 }
+
+
+class _RegistryChoice(click.Choice):
+    """A choice among a registry's names, looked up when first needed, so that
+    ``vinelpr --help`` does not import the registries' packages."""
+
+    def __init__(self, names: Callable[[], Sequence[str]], *extra: str) -> None:
+        self._names = names
+        self._extra = extra
+        self._loaded: tuple[str, ...] | None = None
+        super().__init__([])
+
+    @property  # type: ignore[override]
+    def choices(self) -> tuple[str, ...]:
+        if self._loaded is None:
+            self._loaded = (*self._extra, *self._names())
+        return self._loaded
+
+    @choices.setter
+    def choices(self, value: Sequence[str]) -> None:
+        pass  # the registry is the one source
+
+
+def _layout_names() -> tuple[str, ...]:
+    from vinelpr.datasets.layouts import LAYOUT_NAMES
+
+    return LAYOUT_NAMES
 
 
 def _friendly_errors(func: F) -> F:
@@ -123,7 +150,7 @@ def dataset() -> None:
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option(
     "--layout",
-    type=click.Choice(["auto", "tempo-vine", "blt", "generic"]),
+    type=_RegistryChoice(_layout_names, "auto"),
     default="auto",
     show_default=True,
 )
@@ -241,8 +268,8 @@ def import_bag(
     force: bool,
 ) -> None:
     """Import ROS 1 / ROS 2 bags into the TEMPO-VINE export layout."""
+    from vinelpr.datasets.importers import import_bag as run_import
     from vinelpr.io.bags import format_topics, list_topics, parse_topic_mapping
-    from vinelpr.io.bags import import_bag as run_import
 
     if list_only:
         click.echo(format_topics(list_topics(list(bags))))

@@ -107,6 +107,9 @@ MIN_VOXEL_M = 1e-3
 MAX_VOXEL_M = 100.0
 #: Default fastest plausible GPS motion (m/s); faster jumps are refused.
 DEFAULT_GPS_MAX_SPEED = 30.0
+#: Default longest time (s) from a scan to the GPS fix(es) that position it (the
+#: reasoning is in :mod:`vinelpr.datasets.gps`).
+DEFAULT_GPS_MAX_GAP_S = 0.5
 
 
 class RunConfig(StrictModel):
@@ -127,13 +130,18 @@ class DataConfig(StrictModel):
     """Which dataset to read and how scans are selected and labelled."""
 
     root: Path | None = None
-    layout: Literal["auto", "tempo-vine", "blt", "generic"] = "auto"
+    layout: str = Field(
+        "auto", description="'auto' or a registered layout: tempo_vine, blt, generic"
+    )
     sensors: list[str] = Field(default_factory=lambda: ["livox", "velodyne"])
     resample_distance: float = Field(
         1.0, ge=0.0, le=MAX_DISTANCE_M, description="keep a scan every N m of travel"
     )
     gps_max_gap_s: float = Field(
-        0.2, gt=0.0, le=3600.0, description="max time from a scan to its GPS fix"
+        DEFAULT_GPS_MAX_GAP_S,
+        gt=0.0,
+        le=3600.0,
+        description="max time from a scan to its GPS fix",
     )
     gps_max_speed: float = Field(
         DEFAULT_GPS_MAX_SPEED,
@@ -147,6 +155,18 @@ class DataConfig(StrictModel):
     )
     positive_radius: float = Field(5.0, gt=0.0, le=MAX_DISTANCE_M)
     negative_radius: float = Field(13.0, gt=0.0, le=MAX_DISTANCE_M)
+
+    @field_validator("layout")
+    @classmethod
+    def _known_layout(cls, value: str) -> str:
+        # deferred: vinelpr.datasets imports this module
+        from vinelpr.datasets.layouts import canonical_name
+        from vinelpr.errors import DatasetError
+
+        try:
+            return canonical_name(value)
+        except DatasetError as exc:
+            raise ValueError(str(exc)) from None
 
     @model_validator(mode="after")
     def _check(self) -> DataConfig:

@@ -25,7 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vinelpr.datasets import tempo_vine
+from vinelpr.datasets.calibration import write_calibration_yaml
+from vinelpr.datasets.campaigns import write_campaigns_yaml
+from vinelpr.datasets.layouts import get_layout
+from vinelpr.datasets.layouts.tempo_vine import run_name, write_gps_csv
 from vinelpr.errors import DatasetError
 from vinelpr.io import latlon_to_utm, utm_to_latlon
 
@@ -222,7 +225,8 @@ def make_fixture_dataset(
         for run_index, run in enumerate(runs):
             if run == "run3" and campaign < RUN3_FIRST_CAMPAIGN:
                 continue
-            name = tempo_vine.run_name(run, campaign, site)
+            name = run_name(run, campaign, site)
+            run_id = get_layout("tempo_vine").checked_run(site, name)
             waypoints = _route(run, lanes, row_length)
             duration = np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum() / SPEED
             t0 = int(day.timestamp() * 1e9) + run_index * 3_600_000_000_000
@@ -234,8 +238,8 @@ def make_fixture_dataset(
             gps_xy, _ = _sample_route(waypoints, gps_times)
             gps_xy = gps_xy + rng.normal(0.0, GPS_NOISE, gps_xy.shape) + origin
             lat, lon = utm_to_latlon(gps_xy[:, 0], gps_xy[:, 1], zone)
-            tempo_vine.write_gps_csv(
-                tempo_vine.gps_path(root, site, name),
+            write_gps_csv(
+                get_layout("tempo_vine").gps_file(root, run_id),
                 t0 + np.round(gps_times * 1e9).astype(np.int64),
                 lat,
                 lon,
@@ -253,11 +257,9 @@ def make_fixture_dataset(
                 for t, xy, yaw in zip(scan_times, scan_xy, scan_yaw, strict=True):
                     points = _scan(scene, xy, float(yaw), sensor, sensor_rng)
                     stamp = t0 + round(t * 1e9) + delay
-                    tempo_vine.write_scan(root, site, name, sensor, stamp, points)
+                    get_layout("tempo_vine").write_scan(root, run_id, sensor, stamp, points)
 
-    tempo_vine.write_campaigns_yaml(root, campaigns)
+    write_campaigns_yaml(root, campaigns)
     extrinsics = fixture_extrinsics()
-    tempo_vine.write_calibration_yaml(
-        root, {s: extrinsics[s] for s in sensors}, common_frame="livox"
-    )
+    write_calibration_yaml(root, {s: extrinsics[s] for s in sensors}, common_frame="livox")
     return root

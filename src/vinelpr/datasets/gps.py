@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from vinelpr.config import DEFAULT_GPS_MAX_SPEED
+from vinelpr.config import DEFAULT_GPS_MAX_GAP_S, DEFAULT_GPS_MAX_SPEED
 from vinelpr.errors import GpsError
 from vinelpr.io import latlon_to_utm, utm_zones
 from vinelpr.utils import read_text_file
 
 #: Default maximum time between a scan and the GPS fix(es) used for its position.
-DEFAULT_MAX_GAP_S = 0.5
+DEFAULT_MAX_GAP_S = DEFAULT_GPS_MAX_GAP_S
 
 #: Status value recorded when a GPS file has no status column (every fix counts as valid).
 STATUS_UNKNOWN_VALID = 1

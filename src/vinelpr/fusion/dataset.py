@@ -2,9 +2,12 @@
 
 For every run with Livox and Velodyne scans, each Livox scan is paired with the
 Velodyne scan nearest in time (within the tolerance), the pair is fused, and the
-result is written as ``<run>/pointcloud/fused/<livox timestamp>.npz`` (arrays
-``points`` (K, 3) float32 in the Livox frame and ``source`` (K,) uint8). The
-dataset loader then lists ``sensor == "fused"`` like any real sensor.
+result is written where the dataset's layout keeps the scans of a sensor named
+``fused`` (``<run>/pointcloud/fused/<livox timestamp>.npz`` in TEMPO-VINE,
+``<sequence>/fused/`` in a generic sequence), with the arrays ``points`` (K, 3)
+float32 in the Livox frame and ``source`` (K,) uint8. The dataset loader then lists
+``sensor == "fused"`` like any real sensor. Every layout whose runs hold several
+sensors can be fused.
 
 Existing fused files newer than both inputs are kept, so an interrupted run
 resumes where it stopped. Statistics (points per source, per range band and per
@@ -24,11 +27,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from vinelpr.config import FusionConfig
+from vinelpr.datasets.calibration import read_calibration_yaml
+from vinelpr.datasets.layouts import Layout, RunId, layout_of
+from vinelpr.datasets.layouts.base import ROOT_METADATA
+from vinelpr.datasets.loader import load_dataset
 from vinelpr.errors import CalibrationError, DatasetError, VinelprError
 from vinelpr.fusion.early import fuse_livox_velodyne, point_range
 from vinelpr.fusion.pairing import pair_by_timestamp
+from vinelpr.io import read_cloud
 from vinelpr.io.arrays import load_npz
 from vinelpr.locking import lock_folder
 from vinelpr.utils import atomic_path, atomic_write_text
@@ -38,7 +47,7 @@ __all__ = ["FUSED_SENSOR", "FuseReport", "fuse_dataset", "relative_extrinsic"]
 FUSED_SENSOR = "fused"
 STATS_FILE = "fusion_stats.json"
 RANGE_BAND_EDGES = (0.0, 5.0, 10.0, 20.0, 40.0, math.inf)
-_RUN_KEY = ("dataset", "site", "campaign", "run")
+_RUN_KEY = ("site", "campaign", "run")
 
 
 @dataclass(frozen=True)
@@ -90,8 +99,6 @@ def relative_extrinsic(extrinsics: dict[str, np.ndarray]) -> np.ndarray:
 
 def _fuse_one(task: _PairTask, extrinsic: np.ndarray, config: dict) -> dict:
     """Fuse one pair, write it atomically and return its statistics."""
-    from vinelpr.io import read_cloud
-
     fused = fuse_livox_velodyne(
         read_cloud(task.livox),
         read_cloud(task.velodyne),
@@ -163,17 +170,17 @@ def _summarise(per_scan: list[dict]) -> dict:
     return summary
 
 
-def _copy_metadata(root: Path, out: Path, run_dirs: Iterable[Path]) -> None:
-    """Make ``out`` a loadable dataset: campaign table, calibration and GPS files."""
-    for name in ("campaigns.yaml", "calibration.yaml"):
+def _copy_metadata(layout: Layout, root: Path, out: Path, runs: Iterable[RunId]) -> None:
+    """Make ``out`` a loadable dataset: campaign table, calibration and each run's GPS
+    (or pose) files, at the places the layout keeps them."""
+    for name in ROOT_METADATA:
         if (root / name).is_file():
             shutil.copy2(root / name, out / name)
-    for run_dir in run_dirs:
-        gps = run_dir / "gps.csv"
-        if gps.is_file():
-            target = out / run_dir.relative_to(root) / "gps.csv"
+    for run in runs:
+        for source in layout.run_metadata(root, run):
+            target = out / source.relative_to(root)
             target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(gps, target)
+            shutil.copy2(source, target)
 
 
 def _write_pictures(tasks: list[_PairTask], out_root: Path, config: FusionConfig) -> None:
@@ -205,7 +212,7 @@ def fuse_dataset(
     pictures: bool = False,
     echo: Callable[[str], None] | None = None,
 ) -> FuseReport:
-    """Fuse every Livox/Velodyne scan pair of a TEMPO-VINE-layout dataset.
+    """Fuse every Livox/Velodyne scan pair of a dataset (any layout with several sensors).
 
     ``out`` defaults to ``root`` (the fused pseudo-sensor is added beside the real
     sensors); another folder receives a mirror of the layout with only the fused
@@ -234,31 +241,32 @@ def _fuse(
     pictures: bool,
     echo: Callable[[str], None] | None,
 ) -> FuseReport:
-    from tqdm.auto import tqdm
-
-    from vinelpr.datasets import load_dataset, read_calibration_yaml
-
-    manifest = load_dataset(root, warn=False)
+    layout = layout_of(root)
+    if not layout.multi_sensor:
+        raise DatasetError(f"{root}: a {layout.title} holds one sensor per run; nothing to fuse")
+    manifest = load_dataset(root, layout=layout.name, warn=False)
     manifest = manifest.where(sensor=["livox", "velodyne"])
     if len(manifest) == 0:
         raise DatasetError(f"{root}: no Livox or Velodyne scans to fuse")
     extrinsic = relative_extrinsic(read_calibration_yaml(root))
     report = FuseReport(output_root=out_root)
     tasks: list[_PairTask] = []
-    run_dirs: set[Path] = set()
+    fused_runs: list[RunId] = []
     for key, rows in manifest.groups(_RUN_KEY):
         run = manifest.select(rows)
+        run_id = RunId.of(key)
         livox, velodyne = run.where(sensor="livox"), run.where(sensor="velodyne")
         if len(livox) == 0 or len(velodyne) == 0:
-            report.runs_without_partner.append("/".join(str(k) for k in key))
+            report.runs_without_partner.append(run_id.label)
             continue
         pairing = pair_by_timestamp(livox.timestamp, velodyne.timestamp, config.pair_tolerance_s)
         report.unpaired_livox += int(pairing.unpaired_reference.shape[0])
         report.unused_velodyne += int(pairing.unused_partner.shape[0])
+        # the fused folder sits in ``out_root`` where the layout keeps it in ``root``
+        target = out_root / layout.scan_folder(root, run_id, FUSED_SENSOR).relative_to(root)
+        if len(pairing.reference):
+            fused_runs.append(run_id)
         for i, j in zip(pairing.reference, pairing.partner, strict=True):
-            run_dir = Path(livox.path[i]).parents[2]
-            run_dirs.add(run_dir)
-            target = out_root / run_dir.relative_to(root) / "pointcloud" / FUSED_SENSOR
             tasks.append(
                 _PairTask(
                     livox=str(livox.path[i]),
@@ -303,7 +311,7 @@ def _fuse(
     bar.close()
     report.written = len(pending)
     if out_root.resolve() != root.resolve():
-        _copy_metadata(root, out_root, run_dirs)
+        _copy_metadata(layout, root, out_root, fused_runs)
     report.stats = _summarise(per_scan)
     report.stats["pairing"] = {
         "pairs": report.pairs,

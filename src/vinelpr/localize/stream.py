@@ -7,7 +7,9 @@ without a partner and Velodyne scans never used are counted in the report, not
 localised. Where a run has a ``gps.csv`` each frame carries its true UTM position
 (interpolated like the dataset loader does), else NaN.
 
-A ROS bag is first imported (:func:`vinelpr.io.bags.import_bag`) into a temporary
+A dataset of any layout (:mod:`vinelpr.datasets.layouts`) or one run folder of it can
+be streamed; the layout finds each run's scans and true positions. A ROS bag is first
+imported (:func:`vinelpr.datasets.importers.bag.import_bag`) into a temporary
 TEMPO-VINE-layout folder, removed when the stream is closed.
 """
 
@@ -22,7 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from vinelpr.datasets.gps import DEFAULT_MAX_GAP_S
+from vinelpr.datasets.importers.bag import import_bag
+from vinelpr.datasets.layouts import LAYOUTS, Layout, RunFolder, detect, get_layout
 from vinelpr.errors import DatasetError
+from vinelpr.fusion.pairing import pair_by_timestamp
+from vinelpr.io import read_cloud
 
 __all__ = [
     "DEFAULT_TOPICS",
@@ -53,8 +60,6 @@ class ScanFrame:
 
     def clouds(self) -> dict[str, np.ndarray]:
         """The scans, read with :func:`vinelpr.io.read_cloud`."""
-        from vinelpr.io import read_cloud
-
         return {sensor: read_cloud(path) for sensor, path in self.paths.items()}
 
 
@@ -121,37 +126,9 @@ def is_bag(path: Path) -> bool:
     )
 
 
-def _scans(run_dir: Path, sensor: str) -> tuple[np.ndarray, list[str]]:
-    from vinelpr.datasets.report import LoadReport
-    from vinelpr.datasets.scanfiles import list_timestamped_scans
-    from vinelpr.datasets.tempo_vine import SENSOR_FOLDERS
-
-    folder = run_dir / "pointcloud" / SENSOR_FOLDERS.get(sensor, sensor)
-    if not folder.is_dir():
-        return np.zeros(0, dtype=np.int64), []
-    return list_timestamped_scans(folder, LoadReport(root=str(run_dir)))
-
-
-def _true_positions(
-    run_dir: Path, timestamps: np.ndarray, zone: str | None, max_gap: float
-) -> np.ndarray:
-    from vinelpr.datasets import associate, read_gps_csv
-    from vinelpr.io import latlon_to_utm
-
-    xy = np.full((len(timestamps), 2), np.nan)
-    gps = run_dir / "gps.csv"
-    if not gps.is_file() or not len(timestamps):
-        return xy
-    track = read_gps_csv(gps)
-    if len(track) == 0:
-        return xy
-    east, north, _ = latlon_to_utm(track.latitude, track.longitude, zone=zone or None)
-    fix_xy = np.column_stack([np.asarray(east, float), np.asarray(north, float)])
-    return associate(timestamps, track.timestamps, fix_xy, track.status, max_gap).xy
-
-
 def _run_frames(
-    run_dir: Path,
+    layout: Layout,
+    run: RunFolder,
     label: str,
     sensors: Sequence[str],
     tolerance_s: float,
@@ -159,69 +136,66 @@ def _run_frames(
     max_gap: float,
     report: StreamReport,
 ) -> list[ScanFrame]:
-    from vinelpr.fusion.pairing import pair_by_timestamp
+
+    def scans(sensor: str) -> tuple[np.ndarray, list[str], np.ndarray]:
+        found = layout.run_scans(run, sensor, zone=zone, max_gap=max_gap)
+        if not len(found[0]):
+            report.notes.append(f"{label}: no {sensor} scans")
+        return found
 
     if len(sensors) == 1:
-        stamps, files = _scans(run_dir, sensors[0])
-        if not len(stamps):
-            report.notes.append(f"{label}: no {sensors[0]} scans")
-        xy = _true_positions(run_dir, stamps, zone, max_gap)
+        stamps, files, xy = scans(sensors[0])
         return [
             ScanFrame(int(t), label, {sensors[0]: f}, xy[i])
             for i, (t, f) in enumerate(zip(stamps, files, strict=True))
         ]
-    livox_ts, livox_files = _scans(run_dir, "livox")
-    velodyne_ts, velodyne_files = _scans(run_dir, "velodyne")
-    for name, stamps in (("livox", livox_ts), ("velodyne", velodyne_ts)):
-        if not len(stamps):
-            report.notes.append(f"{label}: no {name} scans")
+    livox_ts, livox_files, livox_xy = scans("livox")
+    velodyne_ts, velodyne_files, _ = scans("velodyne")
     start = time.perf_counter()
     pairing = pair_by_timestamp(livox_ts, velodyne_ts, tolerance_s)
     share = (time.perf_counter() - start) * 1e3 / max(len(pairing), 1)
     report.unpaired_livox += len(pairing.unpaired_reference)
     report.unused_velodyne += len(pairing.unused_partner)
-    xy = _true_positions(run_dir, livox_ts[pairing.reference], zone, max_gap)
     return [
         ScanFrame(
             int(livox_ts[i]),
             label,
             {"livox": livox_files[i], "velodyne": velodyne_files[j]},
-            xy[k],
+            livox_xy[i],
             share,
         )
-        for k, (i, j) in enumerate(zip(pairing.reference, pairing.partner, strict=True))
+        for i, j in zip(pairing.reference, pairing.partner, strict=True)
     ]
 
 
 def _dataset_runs(
+    layout: Layout,
     root: Path,
     runs: Sequence[str] | None,
     campaigns: Sequence[str] | None,
     sites: Sequence[str] | None,
-) -> list[tuple[Path, str]]:
-    from vinelpr.datasets.tempo_vine import find_vmd, parse_run_name
-
-    vmd = find_vmd(root)
-    assert vmd is not None
-    found = []
-    for run_dir in sorted(vmd.glob("*/*/pointcloud")):
-        run_dir = run_dir.parent
-        parsed = parse_run_name(run_dir.name)
-        site = run_dir.parent.name
-        if parsed is None:
-            continue
-        run, campaign, _ = parsed
-        if (
-            (runs is None or run in runs)
-            and (campaigns is None or campaign in campaigns)
-            and (sites is None or site in sites)
-        ):
-            found.append((run_dir, f"{site}/{campaign}/{run}"))
+) -> list[RunFolder]:
+    found = [
+        run
+        for run in layout.runs(root)
+        if (runs is None or run.id.run in runs)
+        and (campaigns is None or run.id.campaign in campaigns)
+        and (sites is None or run.id.site in sites)
+    ]
     if not found:
         raise DatasetError(
             f"{root}: no run folder matches runs={runs} campaigns={campaigns} sites={sites}"
         )
     return found
+
+
+def _single_run(path: Path) -> tuple[Layout, RunFolder] | None:
+    """The layout and run of a run folder given on its own (e.g. ``vmd/vineyard/run2_05_v``)."""
+    for layout in LAYOUTS.values():
+        run = layout.open_run(path)
+        if run is not None:
+            return layout, run
+    return None
 
 
 def open_stream(
@@ -233,16 +207,14 @@ def open_stream(
     sites: Sequence[str] | None = None,
     tolerance_s: float = 0.05,
     zone: str | None = None,
-    gps_max_gap_s: float = 0.2,
+    gps_max_gap_s: float = DEFAULT_MAX_GAP_S,
     topics: Mapping[str, str] | None = None,
     progress: bool = False,
 ) -> ScanStream:
     """Frames of ``source`` for a map of ``sensors`` (``("livox", "velodyne")`` for a fused
-    map, else one sensor). ``source``: a run folder (``<run>/pointcloud/...``), a
-    TEMPO-VINE dataset root (filtered by ``runs``/``campaigns``/``sites``) or a ROS bag
-    (``topics``: sensor -> topic, plus ``gps`` -> NavSatFix topic)."""
-    from vinelpr.datasets.tempo_vine import find_vmd
-
+    map, else one sensor). ``source``: a dataset root of any layout (filtered by
+    ``runs``/``campaigns``/``sites``), one run folder of it (a generic sequence is both)
+    or a ROS bag (``topics``: sensor -> topic, plus ``gps`` -> NavSatFix topic)."""
     path = Path(source)
     if not path.exists():
         raise DatasetError(f"localisation source not found: {path}")
@@ -250,8 +222,6 @@ def open_stream(
     report = StreamReport(source=str(path))
     workdir = None
     if is_bag(path):
-        from vinelpr.io.bags import import_bag
-
         mapping = {**DEFAULT_TOPICS, **dict(topics or {})}
         gps_topic = mapping.pop("gps", None)
         workdir = tempfile.TemporaryDirectory(prefix="vinelpr-localize-")
@@ -262,21 +232,28 @@ def open_stream(
             gps_topic,
             progress=progress,
         )
-        run_list = [(imported.run_dir, path.name)]
         report.notes += imported.warnings
-    elif (path / "pointcloud").is_dir():
-        run_list = [(path, path.name)]
-    elif find_vmd(path) is not None:
-        run_list = _dataset_runs(path, runs, campaigns, sites)
+        layout = get_layout("tempo_vine")
+        run_list = [
+            (r, path.name) for r in layout.runs(workdir.name) if r.folder == imported.run_dir
+        ]
+    elif (single := _single_run(path)) is not None:
+        layout, run_list = single[0], [(single[1], path.name)]
+    elif any(layout.detect(path) for layout in LAYOUTS.values()):
+        layout = detect(path)
+        run_list = [(r, r.id.label) for r in _dataset_runs(layout, path, runs, campaigns, sites)]
     else:
+        expected = ", ".join(layout.title for layout in LAYOUTS.values())
         raise DatasetError(
-            f"{path}: not a run folder (no pointcloud/), a TEMPO-VINE root (no vmd/) or a ROS bag"
+            f"{path}: not a dataset ({expected}), one of its run folders, or a ROS bag"
         )
     frames: list[ScanFrame] = []
     try:
-        for run_dir, label in run_list:
+        for run, label in run_list:
             report.runs.append(label)
-            frames += _run_frames(run_dir, label, sensors, tolerance_s, zone, gps_max_gap_s, report)
+            frames += _run_frames(
+                layout, run, label, sensors, tolerance_s, zone, gps_max_gap_s, report
+            )
     except BaseException:
         if workdir is not None:
             workdir.cleanup()

@@ -1,7 +1,7 @@
 """Writing a simulated dataset: scans, GPS files, campaign table, calibration, world.json.
 
-TEMPO-VINE output goes through the writers of :mod:`vinelpr.datasets.tempo_vine`;
-BLT output through :mod:`vinelpr.sim.blt`. Every file is written atomically.
+Scans and GPS files go through the writers of the dataset layout the configuration
+names (:mod:`vinelpr.datasets.layouts`). Every file is written atomically.
 """
 
 from __future__ import annotations
@@ -13,9 +13,13 @@ from typing import Any
 
 import numpy as np
 
-from vinelpr.sim import blt
+from vinelpr.datasets.calibration import write_calibration_yaml
+from vinelpr.datasets.campaigns import write_campaigns_yaml
+from vinelpr.datasets.layouts import GpsFixes, RunId, get_layout
+from vinelpr.datasets.layouts import Layout as DatasetLayout
+from vinelpr.errors import DatasetError
 from vinelpr.sim.config import SimConfig
-from vinelpr.sim.gps import RTK_FIXED, SiteFrame
+from vinelpr.sim.gps import SiteFrame
 from vinelpr.sim.layout import Layout
 from vinelpr.sim.phenology import phenology_for_date
 from vinelpr.sim.plan import RunPlan, sensor_mount
@@ -36,55 +40,59 @@ __all__ = [
 WORLD_FILE = "world.json"
 WORLD_FORMAT = "vinelpr-sim-world"
 WORLD_VERSION = 1
-#: ROS NavSatStatus codes used in BLT GPS files (RTK fixed -> GBAS fix, float -> plain fix).
-NAVSAT_FIX = 0
-NAVSAT_GBAS_FIX = 2
+
+
+def dataset_layout(cfg: SimConfig) -> DatasetLayout:
+    """The dataset layout the simulation writes."""
+    return get_layout(cfg.layout)
 
 
 def layout_root(cfg: SimConfig, root: Path) -> Path:
-    """The folder that holds the scans: ``<root>/vmd`` or ``<root>/blt``."""
-    return root / ("blt" if cfg.layout == "blt" else "vmd")
+    """The folder that holds the runs: ``<root>/vmd`` or ``<root>/blt``."""
+    return dataset_layout(cfg).base(root)
+
+
+def _run_id(layout: DatasetLayout, site: str, folder: str) -> RunId:
+    run = layout.parse_run(site, folder)
+    if run is None:
+        raise DatasetError(f"{folder!r} is not a run folder name of the {layout.title} layout")
+    return run
 
 
 def write_scan_file(
     cfg: SimConfig, root: Path, site: str, folder: str, sensor: str, stamp: int, points: np.ndarray
 ) -> Path:
     """Write one scan where the dataset layout expects it."""
-    if cfg.layout == "blt":
-        return blt.write_blt_scan(root, site, folder, stamp, points, cfg.scan_format)
-    from vinelpr.datasets.tempo_vine import write_scan
-
-    return write_scan(root, site, folder, sensor, stamp, points, cfg.scan_format)
+    layout = dataset_layout(cfg)
+    run = _run_id(layout, site, folder)
+    return layout.write_scan(root, run, sensor, stamp, points, cfg.scan_format)
 
 
 def write_run_gps(cfg: SimConfig, root: Path, plan: RunPlan, frame: SiteFrame) -> Path:
     """The run's GPS file (latitude/longitude converted from UTM, like a receiver)."""
     gps = plan.gps
     lat, lon = frame.to_latlon(gps.measured[:, :2])
-    altitude = cfg.gps.altitude_m + gps.measured[:, 2]
-    stamps = plan.start_ns + np.round(gps.time * 1e9).astype(np.int64)
-    if cfg.layout == "blt":
-        var_h = gps.sigma_h**2
-        var_v = (gps.sigma_h * cfg.gps.sigma_vertical_ratio) ** 2
-        cov = np.stack([var_h, var_h, var_v], 1)
-        status = np.where(gps.status == RTK_FIXED, NAVSAT_GBAS_FIX, NAVSAT_FIX).astype(np.int64)
-        return blt.write_blt_gps(
-            root, plan.site, plan.folder, stamps, lat, lon, altitude, cov, status
-        )
-    from vinelpr.datasets.tempo_vine import gps_path, write_gps_csv
-
-    path = gps_path(root, plan.site, plan.folder)
-    return write_gps_csv(path, stamps, lat, lon, altitude, status=gps.status)
+    var_h = gps.sigma_h**2
+    var_v = (gps.sigma_h * cfg.gps.sigma_vertical_ratio) ** 2
+    fixes = GpsFixes(
+        timestamps=plan.start_ns + np.round(gps.time * 1e9).astype(np.int64),
+        latitude=lat,
+        longitude=lon,
+        altitude=cfg.gps.altitude_m + gps.measured[:, 2],
+        status=gps.status,
+        covariance=np.stack([var_h, var_h, var_v], 1),
+    )
+    layout = dataset_layout(cfg)
+    return layout.write_gps(root, _run_id(layout, plan.site, plan.folder), fixes)
 
 
 def write_campaign_table(cfg: SimConfig, root: Path, plans: list[RunPlan]) -> Path:
     """``campaigns.yaml``: TEMPO-VINE campaign indices, or BLT session names."""
-    from vinelpr.datasets.campaigns import write_campaigns_yaml
-
+    layout = dataset_layout(cfg)
     table: dict[str, tuple[str, str]] = {}
     for plan in plans:
         stage = plan.campaign.stage or phenology_for_date(plan.campaign.date).stage
-        key = plan.folder if cfg.layout == "blt" else plan.campaign.id
+        key = layout.campaign_key(_run_id(layout, plan.site, plan.folder))
         table[key] = (plan.campaign.date, stage)
     return write_campaigns_yaml(root, table)
 
@@ -110,8 +118,6 @@ def common_extrinsics(cfg: SimConfig) -> dict[str, np.ndarray]:
 
 def write_extrinsics(cfg: SimConfig, root: Path) -> Path:
     """``calibration.yaml`` with the true extrinsics."""
-    from vinelpr.datasets.calibration import write_calibration_yaml
-
     return write_calibration_yaml(root, common_extrinsics(cfg), common_frame=common_frame(cfg))
 
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vinelpr.datasets.layouts.blt import session_name
 from vinelpr.errors import ConfigError
-from vinelpr.sim.blt import session_name
 from vinelpr.sim.config import CampaignConfig, SensorConfig, SimConfig
 from vinelpr.sim.gps import GpsTrack, simulate_gps
 from vinelpr.sim.layout import Layout
@@ -145,7 +145,7 @@ def _runs_of(cfg: SimConfig, layout: Layout, campaign: CampaignConfig) -> list[t
 
 def plan_runs(cfg: SimConfig, layout: Layout) -> list[RunPlan]:
     """Every run of every campaign, with its trajectory, GPS and kept frames."""
-    from vinelpr.datasets.tempo_vine import run_name
+    from vinelpr.datasets.layouts.tempo_vine import run_name
 
     plans = []
     for campaign in cfg.campaigns:

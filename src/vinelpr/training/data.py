@@ -175,7 +175,7 @@ def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
     if root is None:
         raise ConfigError("data.root: the dataset to train on is required")
     layout = config.data.layout
-    detected = detect_layout(root) if layout == "auto" else layout.replace("-", "_")
+    detected = detect_layout(root) if layout == "auto" else layout
     data = config.data
     options: dict[str, object] = {"max_gap": data.gps_max_gap_s}
     if detected in ("tempo_vine", "blt"):

@@ -1,11 +1,12 @@
-"""ROS bag import: ROS 1 ``.bag`` and ROS 2 (sqlite3, MCAP) bags -> the TEMPO-VINE layout.
+"""ROS bag reading and message decoding: ROS 1 ``.bag`` and ROS 2 (sqlite3, MCAP) bags.
 
-Read through the pure-Python ``rosbags`` library; no ROS installation needed.
+Read through the pure-Python ``rosbags`` library; no ROS installation needed. Writing
+the decoded scans and fixes into a dataset is
+:func:`vinelpr.datasets.importers.bag.import_bag`.
 """
 
 from __future__ import annotations
 
-from .importer import ImportReport, SensorReport, import_bag
 from .livox import (
     LIVOX_MSGTYPES,
     LivoxScan,
@@ -14,7 +15,7 @@ from .livox import (
     livox_types,
     register_livox_types,
 )
-from .navsat import NAVSAT_TO_FIX_QUALITY, GpsTrack, navsat_fix_quality
+from .navsat import NAVSAT_TO_FIX_QUALITY, NavSatTrack, navsat_fix_quality
 from .pointcloud2 import POINTFIELD_DTYPES, decode_pointcloud2, pointcloud2_points
 from .reader import open_bags, resolve_bag_paths
 from .topics import (
@@ -32,15 +33,12 @@ __all__ = [
     "LIVOX_MSGTYPES",
     "NAVSAT_TO_FIX_QUALITY",
     "POINTFIELD_DTYPES",
-    "GpsTrack",
-    "ImportReport",
     "LivoxScan",
-    "SensorReport",
+    "NavSatTrack",
     "decode_livox_custom",
     "decode_livox_raw",
     "decode_pointcloud2",
     "format_topics",
-    "import_bag",
     "list_topics",
     "livox_types",
     "navsat_fix_quality",

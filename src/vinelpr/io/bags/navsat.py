@@ -41,7 +41,7 @@ def navsat_fix_quality(status: Any) -> np.ndarray:
 
 
 @dataclass
-class GpsTrack:
+class NavSatTrack:
     """Fixes gathered from NavSatFix messages, in the order they were added."""
 
     timestamps_ns: list[int] = field(default_factory=list)

@@ -2,7 +2,8 @@
 
 Each LiDAR message becomes ``pointcloud/<sensor folder>/<stamp_ns>.csv``
 (x,y,z,intensity) and the NavSatFix topic becomes ``gps.csv``, both written by
-:mod:`vinelpr.datasets.tempo_vine`. Scans are stamped with their header stamp
+the TEMPO-VINE layout (:mod:`vinelpr.datasets.layouts.tempo_vine`); the messages are
+decoded by :mod:`vinelpr.io.bags`. Scans are stamped with their header stamp
 (the acquisition time) unless ``stamp_source="bag"``; a zero header stamp
 falls back to the Livox ``timebase`` and then to the bag (receive) time.
 """
@@ -21,14 +22,27 @@ from typing import Any, Literal
 
 import numpy as np
 
+from vinelpr.datasets.campaigns import (
+    CAMPAIGNS_FILE,
+    STAGES,
+    read_campaigns_yaml,
+    write_campaigns_yaml,
+)
+from vinelpr.datasets.gps import read_gps_csv
+from vinelpr.datasets.layouts import GpsFixes, RunId
+from vinelpr.datasets.layouts.tempo_vine import TempoVineLayout
 from vinelpr.errors import BagImportError, CloudFormatError, DatasetError
+from vinelpr.io.bags.livox import LIVOX_MSGTYPES, decode_livox_raw
+from vinelpr.io.bags.navsat import NavSatTrack
+from vinelpr.io.bags.pointcloud2 import pointcloud2_points
+from vinelpr.io.bags.reader import STORAGE_ERRORS, BagPaths, is_ros2, open_bags, resolve_bag_paths
+from vinelpr.io.bags.topics import GPS_MSGTYPES, LIDAR_MSGTYPES, resolve_topic
 from vinelpr.locking import lock_folder
 
-from .livox import LIVOX_MSGTYPES, decode_livox_raw
-from .navsat import GpsTrack
-from .pointcloud2 import pointcloud2_points
-from .reader import STORAGE_ERRORS, BagPaths, is_ros2, open_bags, resolve_bag_paths
-from .topics import GPS_MSGTYPES, LIDAR_MSGTYPES, resolve_topic
+#: The layout imports are written in.
+LAYOUT = TempoVineLayout()
+#: Scans are written as the TEMPO-VINE export's CSV text.
+SCAN_FORMAT = "csv"
 
 StampSource = Literal["header", "bag"]
 
@@ -164,8 +178,6 @@ def import_bag(
             that is not empty (without ``append``/``force``) or overlaps in time.
         DatasetError: invalid site, run name, sensor name or campaign.
     """
-    from vinelpr.datasets.tempo_vine import gps_path, scan_path
-
     started = time.perf_counter()
     if not lidar_topics and gps_topic is None:
         raise BagImportError("nothing to import: give at least one LiDAR topic or a GPS topic")
@@ -177,9 +189,10 @@ def import_bag(
         raise BagImportError("append and force exclude each other: add to the run, or replace it")
     if campaign is not None:
         _check_campaign(campaign)
-    gps_file = gps_path(out_root, site, run_name)  # validates site and run name
-    run_dir = gps_file.parent
-    folders = {sensor: scan_path(out_root, site, run_name, sensor) for sensor in lidar_topics}
+    run = LAYOUT.checked_run(site, run_name)
+    gps_file = LAYOUT.gps_file(out_root, run)
+    run_dir = LAYOUT.run_folder(out_root, run)
+    folders = {sensor: LAYOUT.scan_folder(out_root, run, sensor) for sensor in lidar_topics}
     paths = resolve_bag_paths(bag_paths)
     _refuse_existing(run_dir, append, force)
 
@@ -207,7 +220,7 @@ def import_bag(
         created = not run_dir.exists()
         try:
             _stage_and_commit(
-                reader, report, topics, topic_sensor, gps_resolved, out_root, site, run_name,
+                reader, report, topics, topic_sensor, gps_resolved, out_root, run,
                 stamp_source, is_ros2(paths), progress, max_scans, append, force,
             )  # fmt: skip
         except BaseException:
@@ -216,7 +229,7 @@ def import_bag(
             raise
 
     if campaign is not None:
-        report.campaigns_path = _merge_campaign(out_root, run_name, campaign)
+        report.campaigns_path = _merge_campaign(out_root, run, campaign)
     report.warnings += _stamp_warnings(report)
     report.elapsed_s = time.perf_counter() - started
     return report
@@ -229,8 +242,7 @@ def _stage_and_commit(
     topic_sensor: Mapping[str, str],
     gps_resolved: str | None,
     out_root: str | os.PathLike[str],
-    site: str,
-    run_name: str,
+    run: RunId,
     stamp_source: StampSource,
     cdr: bool,
     progress: bool,
@@ -240,21 +252,18 @@ def _stage_and_commit(
 ) -> None:
     """Import into a hidden staging folder of ``out_root``, then commit it to the run folder
     (locked meanwhile); a failure discards the staging folder and names what was lost."""
-    from vinelpr.datasets.tempo_vine import gps_path
-
     run_dir = report.run_dir
     with lock_folder(run_dir, "run", force=force):
         _refuse_existing(run_dir, append, force)
         staging = Path(tempfile.mkdtemp(prefix=".vinelpr-import-", dir=_mkdirs(out_root)))
         try:
             importer = _Importer(
-                reader, staging, site, run_name, topic_sensor, report, stamp_source, cdr, progress
+                reader, staging, run, topic_sensor, report, stamp_source, cdr, progress
             )
             _read_messages(reader, importer, topics, topic_sensor, gps_resolved, max_scans)
-            staged_run = gps_path(staging, site, run_name).parent
             if gps_resolved is not None:
-                importer.write_gps(staged_run / "gps.csv")
-            _commit(staged_run, run_dir, staging, append)
+                importer.write_gps()
+            _commit(staging, Path(out_root), run, append)
         except BagImportError as err:
             partial = sum(1 for _ in staging.rglob("*.csv"))
             lost = f" (the {partial} scans read before the error were discarded)" if partial else ""
@@ -293,8 +302,9 @@ def _refuse_existing(run_dir: Path, append: bool, force: bool) -> None:
     content = _visible(run_dir)
     if not content or append or force:
         return
-    scans = sum(1 for _ in run_dir.glob("pointcloud/*/*.*"))
-    gps = " and a gps.csv" if (run_dir / "gps.csv").is_file() else ""
+    existing = [r for r in LAYOUT.runs(run_dir.parents[2]) if r.folder == run_dir]
+    scans = sum(len(_visible(folder)) for r in existing for folder in r.sensors.values())
+    gps = " and a gps.csv" if any(r.gps is not None and r.gps.is_file() for r in existing) else ""
     raise BagImportError(
         f"{run_dir} already holds an import ({scans} scans{gps}); pass --append to add this "
         "bag's scans and GPS fixes to it, --force to replace it, or choose another --run"
@@ -349,14 +359,15 @@ def _scan_stamps(folder: Path) -> list[int]:
     return [int(p.stem) for p in folder.glob("*.*") if p.stem.isdigit()] if folder.is_dir() else []
 
 
-def _commit(staged: Path, run_dir: Path, staging: Path, append: bool) -> None:
-    """Move the staged import into ``run_dir``: added to it (``append``, after checking
-    that no time range overlaps), or replacing whatever it held."""
+def _commit(staging: Path, out_root: Path, run: RunId, append: bool) -> None:
+    """Move the staged import of ``run`` into ``out_root``: added to the run (``append``,
+    after checking that no time range overlaps), or replacing whatever it held."""
+    staged, run_dir = LAYOUT.run_folder(staging, run), LAYOUT.run_folder(out_root, run)
     if not staged.is_dir():
         return
     run_dir.mkdir(parents=True, exist_ok=True)
     if append and _visible(run_dir):
-        _append(staged, run_dir)
+        _append(staging, out_root, run)
         return
     trash = staging / ".replaced"
     trash.mkdir()
@@ -366,20 +377,18 @@ def _commit(staged: Path, run_dir: Path, staging: Path, append: bool) -> None:
         shutil.move(str(entry), str(run_dir / entry.name))
 
 
-def _append(staged: Path, run_dir: Path) -> None:
-    from vinelpr.datasets.gps import read_gps_csv
-    from vinelpr.datasets.tempo_vine import write_gps_csv
-
-    sensor_dirs = _visible(staged / "pointcloud") if (staged / "pointcloud").is_dir() else []
-    for folder in sensor_dirs:
-        old = _time_range(_scan_stamps(run_dir / "pointcloud" / folder.name))
+def _append(staging: Path, out_root: Path, run: RunId) -> None:
+    (staged,) = [r for r in LAYOUT.runs(staging) if r.id == run]
+    run_dir = LAYOUT.run_folder(out_root, run)
+    for sensor, folder in staged.sensors.items():
+        old = _time_range(_scan_stamps(LAYOUT.scan_folder(out_root, run, sensor)))
         new = _time_range(_scan_stamps(folder))
         if _overlap(old, new):
             raise BagImportError(
                 f"the bag's {folder.name} scans ({new[0]}..{new[1]} ns) overlap the scans "
                 f"already in {run_dir} ({old[0]}..{old[1]} ns); import it into another run"
             )
-    new_gps, old_gps = staged / "gps.csv", run_dir / "gps.csv"
+    new_gps, old_gps = LAYOUT.gps_file(staging, run), LAYOUT.gps_file(out_root, run)
     merged = None
     if new_gps.is_file() and old_gps.is_file():
         old_track, new_track = read_gps_csv(old_gps), read_gps_csv(new_gps)
@@ -396,13 +405,13 @@ def _append(staged: Path, run_dir: Path) -> None:
         ]
         order = np.argsort(merged[0], kind="stable")
         merged = [column[order] for column in merged]
-    for folder in sensor_dirs:
-        target = run_dir / "pointcloud" / folder.name
+    for sensor, folder in staged.sensors.items():
+        target = LAYOUT.scan_folder(out_root, run, sensor)
         target.mkdir(parents=True, exist_ok=True)
         for scan in _visible(folder):
             shutil.move(str(scan), str(target / scan.name))
     if merged is not None:
-        write_gps_csv(old_gps, *merged[:4], status=merged[4])
+        LAYOUT.write_gps(out_root, run, GpsFixes(*merged))
     elif new_gps.is_file():
         shutil.move(str(new_gps), str(old_gps))
 
@@ -424,8 +433,6 @@ def _select_lidar_topics(
 
 def _check_campaign(campaign: tuple[str, str]) -> None:
     """Check a ``(date, stage)`` pair before any file is written."""
-    from vinelpr.datasets.campaigns import STAGES
-
     try:
         date, stage = campaign
         datetime.date.fromisoformat(str(date))
@@ -444,8 +451,7 @@ class _Importer:
         self,
         reader: Any,
         out_root: str | os.PathLike[str],
-        site: str,
-        run_name: str,
+        run: RunId,
         topic_sensor: Mapping[str, str],
         report: ImportReport,
         stamp_source: StampSource,
@@ -454,13 +460,12 @@ class _Importer:
     ) -> None:
         self.reader = reader
         self.out_root = out_root
-        self.site = site
-        self.run_name = run_name
+        self.run = run
         self.report = report
         self.stamp_source = stamp_source
         self.cdr = cdr
         self.progress = progress
-        self.gps = GpsTrack()
+        self.gps = NavSatTrack()
         self.written: dict[str, set[int]] = {sensor: set() for sensor in topic_sensor.values()}
 
     def _deserialize(self, connection: Any, bag_time: int, rawdata: bytes) -> Any:
@@ -476,8 +481,6 @@ class _Importer:
         self, sensor: SensorReport, connection: Any, bag_time: int, rawdata: bytes
     ) -> None:
         """Decode one LiDAR message and write it as a scan file."""
-        from vinelpr.datasets.tempo_vine import write_scan
-
         try:
             if connection.msgtype in LIVOX_MSGTYPES:
                 scan = decode_livox_raw(rawdata, cdr=self.cdr)
@@ -509,7 +512,7 @@ class _Importer:
         if stamp in written:
             sensor.duplicate_stamps_skipped += 1
             return
-        write_scan(self.out_root, self.site, self.run_name, sensor.sensor, stamp, points)
+        LAYOUT.write_scan(self.out_root, self.run, sensor.sensor, stamp, points, SCAN_FORMAT)
         written.add(stamp)
         sensor.scans += 1
         sensor.points += int(points.shape[0])
@@ -525,10 +528,8 @@ class _Importer:
         stamp = header_stamp if self.stamp_source == "header" and header_stamp else bag_time
         self.gps.add(msg, stamp)
 
-    def write_gps(self, path: Path) -> None:
+    def write_gps(self) -> None:
         """Write the gathered track as gps.csv (when it holds at least one fix)."""
-        from vinelpr.datasets.tempo_vine import write_gps_csv
-
         self.report.gps_dropped = self.gps.dropped
         if len(self.gps) == 0:
             self.report.gps_path = None
@@ -538,14 +539,14 @@ class _Importer:
             )
             return
         columns = self.gps.columns()
-        write_gps_csv(
-            path,
+        fixes = GpsFixes(
             columns["timestamp"],
             columns["latitude"],
             columns["longitude"],
             columns["altitude"],
-            status=columns["status"],
+            columns["status"],
         )
+        LAYOUT.write_gps(self.out_root, self.run, fixes)
         self.report.gps_fixes = len(self.gps)
 
 
@@ -618,21 +619,16 @@ def _progress_bar(total: int, enabled: bool) -> Any:
 
 
 def _merge_campaign(
-    out_root: str | os.PathLike[str], run_name: str, campaign: tuple[str, str]
+    out_root: str | os.PathLike[str], run: RunId, campaign: tuple[str, str]
 ) -> Path:
     """Add (or replace) the run's campaign in ``<out_root>/campaigns.yaml``."""
-    from vinelpr.datasets.campaigns import CAMPAIGNS_FILE, read_campaigns_yaml, write_campaigns_yaml
-    from vinelpr.datasets.tempo_vine import parse_run_name
-
-    parsed = parse_run_name(run_name)
-    assert parsed is not None  # checked by gps_path before reading the bag
     path = Path(out_root) / CAMPAIGNS_FILE
     table = (
         {key: (entry.date, entry.stage) for key, entry in read_campaigns_yaml(path).items()}
         if path.is_file()
         else {}
     )
-    table[parsed[1]] = (str(campaign[0]), str(campaign[1]))
+    table[LAYOUT.campaign_key(run)] = (str(campaign[0]), str(campaign[1]))
     return write_campaigns_yaml(out_root, table)
 
 
