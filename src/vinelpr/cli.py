@@ -161,12 +161,17 @@ def dataset() -> None:
     show_default=True,
     help="Keep a scan every N metres of travel before summarising (0 keeps all).",
 )
+@click.option("--scans", help="Generic sequence: its scan folder (relative to the sequence).")
+@click.option("--poses", help="Generic sequence: its pose file (relative to the sequence).")
 @_friendly_errors
-def dataset_summary(path: Path, layout: str, resample: float) -> None:
+def dataset_summary(
+    path: Path, layout: str, resample: float, scans: str | None, poses: str | None
+) -> None:
     """Print runs, campaigns, stages, sensors, scans and track length of PATH."""
     from vinelpr.datasets import format_summary, load_dataset, resample_by_distance, summarize
 
-    manifest, report = load_dataset(path, layout=layout, return_report=True, warn=False)
+    options = {k: v for k, v in (("scans", scans), ("poses", poses)) if v is not None}
+    manifest, report = load_dataset(path, layout=layout, return_report=True, warn=False, **options)
     if resample > 0:
         manifest = resample_by_distance(manifest, distance=resample)
     click.echo(format_summary(summarize(manifest, report)))

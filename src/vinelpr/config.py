@@ -155,6 +155,12 @@ class DataConfig(StrictModel):
     )
     positive_radius: float = Field(5.0, gt=0.0, le=MAX_DISTANCE_M)
     negative_radius: float = Field(13.0, gt=0.0, le=MAX_DISTANCE_M)
+    scans: str | None = Field(
+        None, description="generic sequences: the scan folder, relative to each sequence"
+    )
+    poses: str | None = Field(
+        None, description="generic sequences: the pose file, relative to each sequence"
+    )
 
     @field_validator("layout")
     @classmethod

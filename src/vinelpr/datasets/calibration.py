@@ -42,6 +42,8 @@ def _calibration_file(root_or_path: str | os.PathLike[str], site: str | None) ->
         if (folder / CALIBRATION_FILE).is_file():
             return folder / CALIBRATION_FILE
     site_files = sorted(vmd.glob(f"*/{CALIBRATION_FILE}")) if vmd.is_dir() else []
+    if not site_files and (path.parent / CALIBRATION_FILE).is_file():
+        return path.parent / CALIBRATION_FILE  # a sequence in a folder of sequences
     if len(site_files) == 1:
         return site_files[0]
     if len(site_files) > 1:
@@ -49,7 +51,7 @@ def _calibration_file(root_or_path: str | os.PathLike[str], site: str | None) ->
             f"several site calibrations under {vmd}; pass site= to choose one of "
             f"{[p.parent.name for p in site_files]}"
         )
-    raise CalibrationError(f"no {CALIBRATION_FILE} in {path} (nor in its vmd/ or site folders)")
+    raise CalibrationError(f"no {CALIBRATION_FILE} in {path} (nor in its vmd/, site or parent folders)")
 
 
 def read_calibration_yaml(

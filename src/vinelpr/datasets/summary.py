@@ -135,7 +135,14 @@ def summarize(manifest: Manifest, report: LoadReport | None = None) -> DatasetSu
     )
 
 
+#: Timestamps before 2001-09-09 (1e18 ns) are read as times since the start of a
+#: recording (odometry and SLAM outputs), not as dates.
+_EPOCH_DATES_FROM_NS = 10**18
+
+
 def _iso(ns: int) -> str:
+    if abs(ns) < _EPOCH_DATES_FROM_NS:
+        return f"{ns / 1e9:.1f} s"
     moment = _dt.datetime.fromtimestamp(ns / 1e9, tz=_dt.timezone.utc)
     return moment.strftime("%Y-%m-%d %H:%M:%S UTC")
 
@@ -171,7 +178,7 @@ def format_summary(summary: DatasetSummary) -> str:
         + (", ".join(f"{s} ({n})" for s, n in summary.scans_per_sensor.items()) or "-"),
         f"sites:        {', '.join(summary.sites) or '-'}",
         f"stages:       {', '.join(summary.stages) or '-'}",
-        f"UTM zone:     {', '.join(z or 'local' for z in summary.zones) or '-'}",
+        f"UTM zone:     {', '.join(z or 'local metres' for z in summary.zones) or '-'}",
         f"track length: {summary.track_length_m:.1f} m",
     ]
     if summary.num_scans:

@@ -182,6 +182,10 @@ def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
         options.update(
             zone=data.zone, allow_mixed_zones=data.allow_mixed_zones, max_speed=data.gps_max_speed
         )
+    if detected == "generic":
+        options.update({k: v for k, v in (("scans", data.scans), ("poses", data.poses)) if v})
+    elif data.scans or data.poses:
+        raise ConfigError(f"data.scans and data.poses apply to generic sequences, not {detected}")
     if detected == "manifest":
         options = {}
     return load_dataset(root, layout=detected, warn=False, **options)

@@ -1,0 +1,171 @@
+"""The layout registry: one protocol, each layout writes what it reads, and fusion,
+localisation streams and summaries work on every layout that has the sensors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vinelpr.config import DataConfig
+from vinelpr.datasets import format_summary, load_dataset, summarize
+from vinelpr.datasets.calibration import write_calibration_yaml
+from vinelpr.datasets.fixture import fixture_extrinsics, make_fixture_dataset
+from vinelpr.datasets.layouts import LAYOUT_NAMES, LAYOUTS, GpsFixes, RunId, detect, get_layout
+from vinelpr.datasets.layouts.generic import write_poses_csv
+from vinelpr.errors import DatasetError
+from vinelpr.fusion.dataset import fuse_dataset
+from vinelpr.io import latlon_to_utm, utm_to_latlon, write_cloud
+from vinelpr.localize.stream import open_stream
+
+S = 1_000_000_000
+
+
+def test_registry_is_the_one_spelling() -> None:
+    assert LAYOUT_NAMES == ("tempo_vine", "blt", "generic")
+    assert get_layout("tempo-vine") is LAYOUTS["tempo_vine"]  # older saved configs
+    with pytest.raises(DatasetError, match=r"unknown layout 'kitti'.*tempo_vine"):
+        get_layout("kitti")
+    assert DataConfig(layout="tempo-vine").layout == "tempo_vine"
+    with pytest.raises(ValueError, match="unknown layout 'kitti'"):
+        DataConfig(layout="kitti")
+
+
+def _fixes(n: int, t0: int) -> GpsFixes:
+    east = 500_000.0 + np.arange(n, dtype=float)
+    lat, lon = utm_to_latlon(east, np.full(n, 4_500_000.0), "33N")
+    return GpsFixes(
+        timestamps=t0 + np.arange(n, dtype=np.int64) * S // 10,
+        latitude=np.asarray(lat),
+        longitude=np.asarray(lon),
+        altitude=np.zeros(n),
+        status=np.full(n, 4, dtype=np.int64),
+    )
+
+
+@pytest.mark.parametrize(
+    ("name", "run", "sensor"),
+    [
+        ("tempo_vine", RunId("vineyard", "05", "run2"), "livox"),
+        ("blt", RunId("farm", "2022-03-23-08-15-00", "2022-03-23-08-15-00"), "ouster"),
+    ],
+)
+def test_gps_layouts_read_what_they_write(
+    tmp_path: Path, name: str, run: RunId, sensor: str
+) -> None:
+    layout = get_layout(name)
+    t0 = 1_650_000_000 * S
+    fixes = _fixes(20, t0)
+    layout.write_gps(tmp_path, run, fixes)
+    written = [
+        layout.write_scan(tmp_path, run, sensor, t0 + k * S // 2, np.ones((3, 4), np.float32))
+        for k in range(4)
+    ]
+    assert all(path.parent == layout.scan_folder(tmp_path, run, sensor) for path in written)
+    assert detect(tmp_path) is layout
+    manifest = load_dataset(tmp_path, warn=False)
+    assert RunId.of((manifest.site[0], manifest.campaign[0], manifest.run[0])) == run
+    assert manifest.sensor.tolist() == [sensor] * 4
+    assert sorted(manifest.path.tolist()) == sorted(str(p) for p in written)
+    # positions: the fixes at 0, 0.5, 1.0, 1.5 s lie 0, 5, 10, 15 m east of the first
+    east, _, _ = latlon_to_utm(fixes.latitude[:1], fixes.longitude[:1], "33N")
+    np.testing.assert_allclose(manifest.easting - float(east[0]), [0, 5, 10, 15], atol=1e-3)
+    (found,) = layout.runs(tmp_path)
+    assert found.id == run and found.gps == layout.gps_file(tmp_path, run)
+
+
+def test_fast_lio_keyframe_folder_reads_as_generic(tmp_path: Path) -> None:
+    # what FAST-LIO / LIO-SAM leave: Scans/<index>.pcd, optimized_poses.txt (KITTI rows)
+    # and times.txt, next to a global map in PCD/ that must not be taken for a sensor
+    for k in range(3):
+        write_cloud(tmp_path / "Scans" / f"{k}.pcd", np.ones((4, 4), np.float32))
+    write_cloud(tmp_path / "PCD" / "scans.pcd", np.ones((50, 4), np.float32))
+    rows = [f"1 0 0 {2.0 * k} 0 1 0 {-1.0 * k} 0 0 1 0" for k in range(3)]
+    (tmp_path / "optimized_poses.txt").write_text("\n".join(rows) + "\n")
+    (tmp_path / "times.txt").write_text("100.0\n100.5\n101.0\n")
+    assert detect(tmp_path).name == "generic"
+    manifest, report = load_dataset(tmp_path, return_report=True, warn=False)
+    assert manifest.sensor.tolist() == ["lidar"] * 3  # named after the data, not "Scans"
+    assert manifest.positions().tolist() == [[0, 0], [2, -1], [4, -2]]
+    assert manifest.timestamp.tolist() == [100 * S, 100 * S + S // 2, 101 * S]
+    text = format_summary(summarize(manifest, report))
+    assert "1970" not in text and "100.0 s .. 101.0 s" in text and "local metres" in text
+    with pytest.raises(DatasetError, match="3 poses for 1 scans"):  # --scans chooses
+        load_dataset(tmp_path, scans="PCD", poses="optimized_poses.txt", warn=False)
+
+
+def _as_generic(tempo_root: Path, out: Path) -> Path:
+    """The TEMPO-VINE fixture rewritten as generic sequences: one folder per run with
+    livox/ and velodyne/ scans and a poses.csv of the GPS positions (metres)."""
+    manifest = load_dataset(tempo_root, warn=False)
+    for key, rows in manifest.groups(("site", "campaign", "run")):
+        run = manifest.select(rows)
+        sequence = out / f"{key[2]}_{key[1]}"
+        for sensor in ("livox", "velodyne"):
+            target = sequence / sensor
+            target.mkdir(parents=True)
+            for path in run.where(sensor=sensor).path:
+                shutil.copy2(path, target / Path(path).name)
+        livox = run.where(sensor="livox")
+        order = np.argsort(livox.timestamp)
+        # poses a little beyond the scans so every Velodyne scan is inside the track
+        stamps = livox.timestamp[order]
+        xy = livox.positions()[order] - [500_000.0, 4_000_000.0]
+        first, last = stamps[0] - S // 5, stamps[-1] + S // 5
+        write_poses_csv(
+            sequence / "poses.csv",
+            np.concatenate([[first], stamps, [last]]),
+            np.vstack([xy[:1], xy, xy[-1:]]),
+        )
+    write_calibration_yaml(out, fixture_extrinsics(), common_frame="livox")
+    return out
+
+
+def test_fuse_and_stream_work_on_generic_sequences(tmp_path: Path) -> None:
+    tempo = tmp_path / "tempo"
+    make_fixture_dataset(
+        tempo, runs=("run1", "run2"), campaigns={"05": ("2025-06-25", "flowering")}
+    )
+    generic = _as_generic(tempo, tmp_path / "generic")
+    assert detect(generic).name == "generic"
+    before = load_dataset(generic, warn=False)
+    assert sorted(set(before.run)) == ["run1_05", "run2_05"]
+    assert sorted(set(before.sensor)) == ["livox", "velodyne"]
+
+    tempo_report = fuse_dataset(tempo, progress=False)
+    generic_report = fuse_dataset(generic, progress=False)
+    assert generic_report.pairs == tempo_report.pairs > 0
+    fused = load_dataset(generic, warn=False).where(sensor="fused")
+    assert len(fused) == generic_report.pairs
+    assert all(Path(p).parent.name == "fused" for p in fused.path)
+    # the same pair fused in either layout gives the same file
+    tempo_fused = load_dataset(tempo, warn=False).where(sensor="fused")
+    by_stamp = {int(t): p for t, p in zip(tempo_fused.timestamp, tempo_fused.path, strict=True)}
+    for stamp, path in zip(fused.timestamp[:3], fused.path[:3], strict=True):
+        with np.load(path) as ours, np.load(by_stamp[int(stamp)]) as theirs:
+            np.testing.assert_array_equal(ours["points"], theirs["points"])
+
+    # a fused copy in another folder loads on its own (poses copied beside)
+    elsewhere = fuse_dataset(generic / "run2_05", tmp_path / "copy" / "run2_05", progress=False)
+    copied = load_dataset(tmp_path / "copy" / "run2_05", warn=False)
+    assert set(copied.sensor) == {"fused"} and len(copied) == elsewhere.pairs
+
+    with open_stream(generic, ("livox", "velodyne")) as stream:
+        assert stream.report.runs == ["run1_05", "run2_05"]
+        assert len(stream) == tempo_report.pairs
+        assert all(frame.has_gps for frame in stream)  # positions in local metres
+    with open_stream(generic / "run1_05", ("fused",)) as stream:
+        assert len(stream) == len(fused.where(run="run1_05"))
+
+
+def test_blt_has_one_sensor_to_fuse(tmp_path: Path) -> None:
+    layout = get_layout("blt")
+    run = RunId("farm", "2022-03-23-08-15-00", "2022-03-23-08-15-00")
+    layout.write_gps(tmp_path, run, _fixes(5, 0))
+    layout.write_scan(tmp_path, run, "ouster", 0, np.ones((2, 4), np.float32))
+    with pytest.raises(DatasetError, match="one sensor per run"):
+        fuse_dataset(tmp_path, progress=False)
+    with pytest.raises(DatasetError, match="ouster scans only"):
+        layout.scan_folder(tmp_path, run, "livox")
