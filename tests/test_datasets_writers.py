@@ -7,23 +7,41 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vinelpr.datasets import load_dataset, read_campaigns_yaml, read_gps_csv, tempo_vine
+from vinelpr.datasets import (
+    load_dataset,
+    read_calibration_yaml,
+    read_campaigns_yaml,
+    read_gps_csv,
+    write_calibration_yaml,
+    write_campaigns_yaml,
+)
 from vinelpr.datasets.fixture import ORIGIN_LATLON, fixture_extrinsics, make_fixture_dataset
+from vinelpr.datasets.layouts import get_layout
+from vinelpr.datasets.layouts.tempo_vine import write_gps_csv
 from vinelpr.errors import CalibrationError, DatasetError, GpsError
 from vinelpr.io import latlon_to_utm, read_cloud
 
 S = 1_000_000_000
+TEMPO_VINE = get_layout("tempo_vine")
+
+
+def scan_path(root: Path, site: str, run: str, sensor: str) -> Path:
+    return TEMPO_VINE.scan_folder(root, TEMPO_VINE.checked_run(site, run), sensor)
+
+
+def write_scan(
+    root: Path, site: str, run: str, sensor: str, stamp: int, points: np.ndarray
+) -> Path:
+    return TEMPO_VINE.write_scan(root, TEMPO_VINE.checked_run(site, run), sensor, stamp, points)
 
 
 def test_scan_path_and_write_scan(tmp_path: Path) -> None:
-    folder = tempo_vine.scan_path(tmp_path, "vineyard", "run1_05_v", "livox")
+    folder = scan_path(tmp_path, "vineyard", "run1_05_v", "livox")
     assert folder == tmp_path / "vmd" / "vineyard" / "run1_05_v" / "pointcloud" / "lidar3d_1"
-    assert tempo_vine.scan_path(tmp_path, "pergola", "run2_05_p", "velodyne").name == "lidar3d_0"
-    assert tempo_vine.scan_path(tmp_path, "pergola", "run2_05_p", "fused").name == "fused"
+    assert scan_path(tmp_path, "pergola", "run2_05_p", "velodyne").name == "lidar3d_0"
+    assert scan_path(tmp_path, "pergola", "run2_05_p", "fused").name == "fused"
     points = np.array([[1.5, -2.25, 0.125, 7.0], [0.0, 1.0, 2.0, 3.0]], dtype=np.float32)
-    path = tempo_vine.write_scan(
-        tmp_path, "vineyard", "run1_05_v", "livox", 1_750_000_000 * S, points
-    )
+    path = write_scan(tmp_path, "vineyard", "run1_05_v", "livox", 1_750_000_000 * S, points)
     assert path == folder / "1750000000000000000.csv"
     assert path.read_text().splitlines()[0].replace(" ", "").lower() == "x,y,z,intensity"
     np.testing.assert_array_equal(read_cloud(path), points)
@@ -43,19 +61,19 @@ def test_writer_rejects_bad_names(
     tmp_path: Path, site: str, run: str, sensor: str, message: str
 ) -> None:
     with pytest.raises(DatasetError, match=message):
-        tempo_vine.scan_path(tmp_path, site, run, sensor)
+        scan_path(tmp_path, site, run, sensor)
 
 
 def test_write_scan_rejects_bad_timestamp(tmp_path: Path) -> None:
     with pytest.raises(DatasetError, match="timestamp"):
-        tempo_vine.write_scan(tmp_path, "vineyard", "run1_05_v", "livox", -1, np.zeros((1, 4)))
+        write_scan(tmp_path, "vineyard", "run1_05_v", "livox", -1, np.zeros((1, 4)))
 
 
 def test_gps_csv_round_trip(tmp_path: Path) -> None:
     stamps = np.array([3 * S, S, 2 * S], dtype=np.int64) + 1_750_000_000 * S
     lat = np.array([45.3720012345, 45.372, 45.3720006])
     lon = np.array([7.789, 7.7890001, 7.7890002])
-    path = tempo_vine.write_gps_csv(
+    path = write_gps_csv(
         tmp_path / "gps.csv",
         stamps,
         lat,
@@ -74,13 +92,13 @@ def test_gps_csv_round_trip(tmp_path: Path) -> None:
     np.testing.assert_allclose(track.longitude, [lon[2], lon[0]], rtol=0, atol=1e-10)
     assert track.altitude.tolist() == [252.25, 250.0]
     assert track.status.tolist() == [5, 4] and track.num_invalid == 1
-    no_status = tempo_vine.write_gps_csv(tmp_path / "g2.csv", stamps, lat, lon, np.zeros(3))
+    no_status = write_gps_csv(tmp_path / "g2.csv", stamps, lat, lon, np.zeros(3))
     assert no_status.read_text().splitlines()[0] == "timestamp,latitude,longitude,altitude"
     assert read_gps_csv(no_status).status.tolist() == [1, 1, 1]
     with pytest.raises(DatasetError, match="integer nanoseconds"):
-        tempo_vine.write_gps_csv(tmp_path / "g3.csv", stamps / 1e9, lat, lon, np.zeros(3))
+        write_gps_csv(tmp_path / "g3.csv", stamps / 1e9, lat, lon, np.zeros(3))
     with pytest.raises(DatasetError, match="latitude"):
-        tempo_vine.write_gps_csv(tmp_path / "g3.csv", stamps, lat[:2], lon, np.zeros(3))
+        write_gps_csv(tmp_path / "g3.csv", stamps, lat[:2], lon, np.zeros(3))
 
 
 def test_gps_header_normalisation_and_errors(tmp_path: Path) -> None:
@@ -103,7 +121,7 @@ def test_gps_header_normalisation_and_errors(tmp_path: Path) -> None:
 
 
 def test_campaigns_yaml_round_trip_and_validation(tmp_path: Path) -> None:
-    path = tempo_vine.write_campaigns_yaml(
+    path = write_campaigns_yaml(
         tmp_path, {"01": ("2025-02-15", "early_growth"), "05": ("2025-06-25", "flowering")}
     )
     table = read_campaigns_yaml(path)
@@ -112,9 +130,9 @@ def test_campaigns_yaml_round_trip_and_validation(tmp_path: Path) -> None:
         "05": ("2025-06-25", "flowering"),
     }
     with pytest.raises(DatasetError, match="stage 'summer'"):
-        tempo_vine.write_campaigns_yaml(tmp_path, {"01": ("2025-02-15", "summer")})
+        write_campaigns_yaml(tmp_path, {"01": ("2025-02-15", "summer")})
     with pytest.raises(DatasetError, match="YYYY-MM-DD"):
-        tempo_vine.write_campaigns_yaml(tmp_path, {"01": ("15/02/2025", "flowering")})
+        write_campaigns_yaml(tmp_path, {"01": ("15/02/2025", "flowering")})
     path.write_text("campaigns:\n  '01': {date: 2025-02-15, colour: red}\n")
     with pytest.raises(DatasetError, match="unknown keys"):
         read_campaigns_yaml(path)
@@ -133,19 +151,19 @@ def _transform(angle: float, translation: tuple[float, float, float]) -> np.ndar
 
 def test_calibration_round_trip(tmp_path: Path) -> None:
     velodyne = _transform(0.3, (0.1, -0.2, 0.25))
-    tempo_vine.write_calibration_yaml(tmp_path, {"velodyne": velodyne})
-    extrinsics = tempo_vine.read_calibration_yaml(tmp_path)
+    write_calibration_yaml(tmp_path, {"velodyne": velodyne})
+    extrinsics = read_calibration_yaml(tmp_path)
     assert sorted(extrinsics) == ["livox", "velodyne"]
     np.testing.assert_array_equal(extrinsics["velodyne"], velodyne)
     np.testing.assert_array_equal(extrinsics["livox"], np.eye(4))
     # nearest wins: a site-level file overrides the root's
     site = tmp_path / "vmd" / "pergola"
     site.mkdir(parents=True)
-    tempo_vine.write_calibration_yaml(site, {"velodyne": np.eye(4)})
+    write_calibration_yaml(site, {"velodyne": np.eye(4)})
     np.testing.assert_array_equal(
-        tempo_vine.read_calibration_yaml(tmp_path, site="pergola")["velodyne"], np.eye(4)
+        read_calibration_yaml(tmp_path, site="pergola")["velodyne"], np.eye(4)
     )
-    np.testing.assert_array_equal(tempo_vine.read_calibration_yaml(tmp_path)["velodyne"], velodyne)
+    np.testing.assert_array_equal(read_calibration_yaml(tmp_path)["velodyne"], velodyne)
 
 
 @pytest.mark.parametrize(
@@ -163,22 +181,22 @@ def test_calibration_rejects_non_rigid(tmp_path: Path, matrix: np.ndarray, messa
         f"common_frame: livox\nT_common_velodyne: {matrix.tolist()}\n".replace("nan", ".nan")
     )
     with pytest.raises(CalibrationError, match=message):
-        tempo_vine.read_calibration_yaml(tmp_path / "calibration.yaml")
+        read_calibration_yaml(tmp_path / "calibration.yaml")
     with pytest.raises(CalibrationError, match=message):
-        tempo_vine.write_calibration_yaml(tmp_path / "out", {"velodyne": matrix})
+        write_calibration_yaml(tmp_path / "out", {"velodyne": matrix})
 
 
 def test_calibration_other_errors(tmp_path: Path) -> None:
     with pytest.raises(CalibrationError, match=r"no calibration\.yaml"):
-        tempo_vine.read_calibration_yaml(tmp_path)
+        read_calibration_yaml(tmp_path)
     (tmp_path / "calibration.yaml").write_text(
         "common_frame: livox\nT_common_livox: " + str(_transform(0.1, (0, 0, 0)).tolist())
     )
     with pytest.raises(CalibrationError, match="identity"):
-        tempo_vine.read_calibration_yaml(tmp_path)
+        read_calibration_yaml(tmp_path)
     (tmp_path / "calibration.yaml").write_text("extrinsic_velodyne: [1]\n")
     with pytest.raises(CalibrationError, match="unknown key"):
-        tempo_vine.read_calibration_yaml(tmp_path)
+        read_calibration_yaml(tmp_path)
 
 
 def test_fixture_dataset(tmp_path: Path) -> None:
@@ -205,7 +223,7 @@ def test_fixture_dataset(tmp_path: Path) -> None:
     assert np.all(np.abs(offsets) < 15.0)
     scan = read_cloud(manifest.path[0])
     assert scan.shape[1] == 4 and 50 <= len(scan) <= 400
-    calibration = tempo_vine.read_calibration_yaml(root)
+    calibration = read_calibration_yaml(root)
     np.testing.assert_allclose(
         calibration["velodyne"], fixture_extrinsics()["velodyne"], atol=1e-12
     )
