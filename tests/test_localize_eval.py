@@ -113,7 +113,7 @@ def test_stream_without_gps_and_bad_sources(run_dir: Path, tmp_path: Path) -> No
     with pytest.raises(DatasetError, match="not found"):
         open_stream(tmp_path / "missing", ("livox",))
     (tmp_path / "empty").mkdir()
-    with pytest.raises(DatasetError, match="not a dataset .*, one of its run folders"):
+    with pytest.raises(DatasetError, match=r"not a dataset .*, one of its run folders"):
         open_stream(tmp_path / "empty", ("livox",))
     with pytest.raises(DatasetError, match="no run folder matches"):
         open_stream(run_dir.parents[2], ("livox",), runs=["run1"])

@@ -51,7 +51,9 @@ def _calibration_file(root_or_path: str | os.PathLike[str], site: str | None) ->
             f"several site calibrations under {vmd}; pass site= to choose one of "
             f"{[p.parent.name for p in site_files]}"
         )
-    raise CalibrationError(f"no {CALIBRATION_FILE} in {path} (nor in its vmd/, site or parent folders)")
+    raise CalibrationError(
+        f"no {CALIBRATION_FILE} in {path} (nor in its vmd/, site or parent folders)"
+    )
 
 
 def read_calibration_yaml(

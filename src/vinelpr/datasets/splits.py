@@ -35,6 +35,9 @@ class EvalPair:
     name: str
     database: Manifest
     queries: Manifest
+    #: loop closure: each query searches only the database scans at least this many
+    #: seconds older than itself (None: the whole database)
+    min_age_s: float | None = None
 
 
 def select(
@@ -236,3 +239,54 @@ def zone_split(
         chosen = default_zone_centres(manifest, num_zones=num_zones, radius=radius)
     inside = zone_mask(manifest.positions(), chosen, radius)
     return ZoneSplit(manifest.select(~inside), manifest.select(inside), chosen, float(radius))
+
+
+# -- generic sequences ----------------------------------------------------------------------
+
+
+def query_sequence(manifest: Manifest) -> str:
+    """The sequence held out as queries by default: the last run in name order."""
+    runs = sorted(manifest.unique("run").tolist())
+    if len(runs) < 2:
+        raise DatasetError(f"a cross-sequence split needs two sequences; the data has {runs}")
+    return str(runs[-1])
+
+
+def sequences_train(manifest: Manifest) -> Manifest:
+    """The training scans of the ``sequences`` split: every sequence but the last one
+    (:func:`query_sequence`), which evaluation keeps as unseen queries."""
+    return manifest.where(
+        run=[r for r in manifest.unique("run").tolist() if r != query_sequence(manifest)]
+    )
+
+
+def cross_sequence_pair(
+    manifest: Manifest, database: Sequence[str], queries: Sequence[str], name: str = ""
+) -> EvalPair:
+    """Queries from the runs ``queries`` searched against the runs ``database`` (names
+    must exist and the two sets must not overlap)."""
+    runs = set(manifest.unique("run").tolist())
+    missing = sorted((set(database) | set(queries)) - runs)
+    if missing:
+        raise DatasetError(f"no sequence named {missing}; the data has {sorted(runs)}")
+    if overlap := sorted(set(database) & set(queries)):
+        raise DatasetError(f"sequences {overlap} are both database and queries")
+    label = name or f"{'+'.join(database)} <- {'+'.join(queries)}"
+    return EvalPair(label, manifest.where(run=list(database)), manifest.where(run=list(queries)))
+
+
+def loop_closure_pairs(manifest: Manifest, min_age_s: float = 30.0) -> list[EvalPair]:
+    """Within-sequence loop closure: per run, every scan is a query whose database is each
+    scan of the same run at least ``min_age_s`` seconds older (queries without such a
+    scan are left out)."""
+    if min_age_s <= 0:
+        raise DatasetError(f"the loop-closure age must be positive, got {min_age_s} s")
+    pairs = []
+    for run in sorted(manifest.unique("run").tolist()):
+        scans = manifest.where(run=run)
+        oldest = int(scans.timestamp.min())
+        queries = scans.select((scans.timestamp - oldest) / 1e9 >= min_age_s)
+        if len(queries):
+            name = f"{run} loop closure (>= {min_age_s:g} s)"
+            pairs.append(EvalPair(name, scans, queries, min_age_s=float(min_age_s)))
+    return pairs

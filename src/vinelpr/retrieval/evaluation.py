@@ -63,8 +63,50 @@ def _search(
     if len(db) == 0 or len(q) == 0:
         ids = np.full((len(q), k), -1, dtype=np.int64)
         return SearchResult(ids, np.full((len(q), k), np.inf, dtype=np.float32)), "none"
+    if pair.min_age_ns is not None:
+        return _search_older(pair, k), "numpy (loop closure)"
     built = build_index(db.descriptors, index)
     return built.search(q.descriptors, k), built.backend
+
+
+def _eligible(pair: DescriptorPair, rows: slice = slice(None)) -> np.ndarray:
+    """(Q, N) True where database scan j is at least ``min_age_ns`` older than query i."""
+    assert pair.min_age_ns is not None
+    limit = pair.queries.timestamps[rows, None] - int(pair.min_age_ns)
+    return pair.database.timestamps[None, :] <= limit
+
+
+def _search_older(pair: DescriptorPair, k: int, block: int = 512) -> SearchResult:
+    """Exact search where each query sees only the database scans old enough for it."""
+    db, q = pair.database, pair.queries
+    k = min(k, len(db))
+    ids = np.full((len(q), k), -1, dtype=np.int64)
+    distances = np.full((len(q), k), np.inf, dtype=np.float32)
+    db_desc = db.descriptors.astype(np.float64)
+    db_norm = (db_desc**2).sum(axis=1)
+    for lo in range(0, len(q), block):
+        rows = slice(lo, lo + block)
+        qd = q.descriptors[rows].astype(np.float64)
+        d2 = (qd**2).sum(axis=1)[:, None] + db_norm[None, :] - 2.0 * qd @ db_desc.T
+        d2 = np.where(_eligible(pair, rows), np.maximum(d2, 0.0), np.inf)
+        order = np.argsort(d2, axis=1, kind="stable")[:, :k]
+        best = np.take_along_axis(d2, order, axis=1)
+        ids[rows] = np.where(np.isfinite(best), order, -1)
+        distances[rows] = best
+    return SearchResult(ids, distances)
+
+
+def _eligible_true_match(pair: DescriptorPair, radius: float) -> np.ndarray | None:
+    """Loop closure: queries with an old-enough database scan within ``radius``."""
+    if pair.min_age_ns is None:
+        return None
+    found = np.zeros(len(pair.queries), dtype=bool)
+    for lo in range(0, len(found), 512):
+        rows = slice(lo, lo + 512)
+        offsets = pair.queries.positions[rows, None, :] - pair.database.positions[None, :, :]
+        near = (offsets**2).sum(axis=2) <= radius**2
+        found[rows] = (near & _eligible(pair, rows)).any(axis=1)
+    return found
 
 
 def evaluate_pairs(
@@ -104,8 +146,15 @@ def evaluate_pairs(
             k = max(k, min(int(rerank_k), max(len(db), 1)))
         found, backend = _search(pair, k, index)
         backends.add(backend)
+        evaluated = _eligible_true_match(pair, radius)
         baseline = evaluate_ranking(
-            found.ids, db.positions, q.positions, radius, max_n, distances=found.distances
+            found.ids,
+            db.positions,
+            q.positions,
+            radius,
+            max_n,
+            distances=found.distances,
+            evaluated=evaluated,
         )
         reranked = scores = None
         if rerank_head is not None and len(db) and len(q):
@@ -113,7 +162,13 @@ def evaluate_pairs(
                 found, q.descriptors, db.descriptors, rerank_head, rerank_k, rerank_batch
             )
             reranked = evaluate_ranking(
-                new.ids, db.positions, q.positions, radius, max_n, distances=new.distances
+                new.ids,
+                db.positions,
+                q.positions,
+                radius,
+                max_n,
+                distances=new.distances,
+                evaluated=evaluated,
             )
         elif rerank_head is not None:
             reranked = baseline
@@ -147,7 +202,8 @@ def protocol_pairs(
             )
         database = DescriptorSet.from_rows(manifest, descriptors, lookup.rows(pair.database))
         queries = DescriptorSet.from_rows(manifest, descriptors, lookup.rows(pair.queries))
-        out.append(DescriptorPair(pair.name, database, queries))
+        age = None if pair.min_age_s is None else round(pair.min_age_s * 1e9)
+        out.append(DescriptorPair(pair.name, database, queries, min_age_ns=age))
     return out
 
 

@@ -122,11 +122,14 @@ def evaluate_ranking(
     radius: float = TRUE_MATCH_RADIUS,
     max_n: int = DEFAULT_MAX_N,
     distances: np.ndarray | None = None,
+    evaluated: np.ndarray | None = None,
 ) -> RankingEvaluation:
     """Recall of a given ranking: ``ids`` (Q, K) database indices, best first (-1 = none).
 
     K must cover ``required_k(len(db_xy), max_n)`` neighbours (fewer only when the
-    database is smaller); ranks beyond K count as not retrieved.
+    database is smaller); ranks beyond K count as not retrieved. Queries count when some
+    database scan lies within ``radius`` (``evaluated`` (Q,) overrides which count, e.g.
+    only scans old enough for loop closure).
     """
     db = as_positions(db_xy, "database positions")
     queries = as_positions(q_xy, "query positions")
@@ -158,7 +161,10 @@ def evaluate_ranking(
         metres = np.full(ranked.shape, np.inf)
     metres = np.where(valid, metres, np.inf)
     correct = valid & (metres <= radius)
-    evaluated = has_true_match(db, queries, radius)
+    if evaluated is None:
+        evaluated = has_true_match(db, queries, radius)
+    else:
+        evaluated = np.asarray(evaluated, dtype=bool).reshape(len(queries))
     any_hit = correct.any(axis=1)
     first_rank = np.where(any_hit, np.argmax(correct, axis=1), -1).astype(np.int64)
     top1_error = metres[:, 0] if ranked.shape[1] else np.full(len(queries), np.inf)

@@ -157,6 +157,9 @@ class DescriptorPair:
     name: str
     database: DescriptorSet
     queries: DescriptorSet
+    #: loop closure: a query may only retrieve database scans at least this many
+    #: nanoseconds older than itself (None: the whole database)
+    min_age_ns: int | None = None
 
     def __post_init__(self) -> None:
         if len(self.database) and len(self.queries) and self.database.dim != self.queries.dim:

@@ -48,12 +48,18 @@ class SelectionConfig(StrictModel):
     ``split``: ``tempo_vine`` keeps the training runs ``runs`` (run1 and run3);
     ``zones`` keeps the scans outside the test zones (BLT protocol: ``test_zones`` discs
     of ``test_zone_radius`` m, centres chosen deterministically from the selected
-    sensor's scans unless ``test_zone_centres`` gives them); ``all`` keeps everything.
-    ``stages`` / ``campaigns`` / ``sites`` restrict further (None = all).
+    sensor's scans unless ``test_zone_centres`` gives them); ``sequences`` keeps every
+    sequence but the last (by name), which evaluation holds out as queries; ``all``
+    keeps everything. ``stages`` / ``campaigns`` / ``sites`` restrict further (None = all).
+
+    Left unset, ``sensor`` and ``split`` follow the data (see
+    :func:`vinelpr.training.data.follow_layout`): a dataset with one sensor trains on
+    it; a BLT export uses ``zones``; generic sequences use ``sequences`` when there are
+    several, else ``zones``.
     """
 
     sensor: str = "livox"
-    split: Literal["tempo_vine", "zones", "all"] = "tempo_vine"
+    split: Literal["tempo_vine", "zones", "sequences", "all"] = "tempo_vine"
     runs: list[str] = Field(default_factory=lambda: ["run1", "run3"])
     test_zones: int = Field(4, ge=1)
     test_zone_radius: float = Field(15.0, gt=0.0, le=100_000.0)

@@ -25,6 +25,7 @@ from vinelpr.datasets.loader import detect_layout
 from vinelpr.datasets.neighbours import training_pairs
 from vinelpr.datasets.splits import (
     default_zone_centres,
+    sequences_train,
     share_limited_radius,
     tempo_vine_train,
     zone_mask,
@@ -208,6 +209,8 @@ def training_split(
     chosen = manifest
     if selection.split == "tempo_vine":
         chosen = tempo_vine_train(chosen, runs=selection.runs)
+    elif selection.split == "sequences":
+        chosen = sequences_train(chosen)
     elif selection.split == "zones":
         centres = zone_centres
         if centres is None and selection.test_zone_centres is not None:
@@ -233,18 +236,49 @@ def _select(manifest: Manifest, config: TrainingRunConfig) -> Manifest:
             f"selection.sensor: no scans of sensor {sel.sensor!r} in {config.data.root}; "
             f"sensors there: {sensors} (make a fused one with `vinelpr fuse`)"
         )
+    runs = sorted(chosen.unique("run").tolist())
     chosen = training_split(chosen, sel)
     if not len(chosen):
+        hint = ""
+        if sel.split == "tempo_vine" and not set(sel.runs) & set(runs):
+            hint = (
+                f"; the tempo_vine split trains on the runs {sel.runs} but the data's runs "
+                f"are {runs}: set selection.split (zones, sequences or all) or selection.runs"
+            )
         raise ConfigError(
             f"selection: no {sel.sensor} scans left after the {sel.split} split and the "
-            f"run/site/stage/campaign selection"
+            f"run/site/stage/campaign selection{hint}"
         )
     return chosen
 
 
-def prepare_data(config: TrainingRunConfig) -> TrainingData:
-    """Select, resample and split the scans of ``config.data.root`` for training."""
-    manifest = _select(load_configured_dataset(config), config)
+def follow_layout(config: TrainingRunConfig, manifest: Manifest) -> TrainingRunConfig:
+    """``config`` with the selection defaults it leaves unset chosen from the data: the
+    data's one sensor when the default sensor is absent, and the split of the data's
+    layout (``zones`` for BLT; for generic sequences ``sequences`` when there are
+    several, else ``zones``). Explicit settings are kept."""
+    selection = config.selection
+    given = selection.model_fields_set
+    update: dict[str, Any] = {}
+    sensors = manifest.unique("sensor").tolist()
+    if "sensor" not in given and selection.sensor not in sensors and len(sensors) == 1:
+        update["sensor"] = sensors[0]
+    layouts = set(manifest.unique("dataset").tolist())
+    if "split" not in given and layouts and "tempo_vine" not in layouts:
+        sensor = update.get("sensor", selection.sensor)
+        runs = manifest.where(sensor=sensor).unique("run")
+        several = len(runs) > 1 and layouts == {"generic"}
+        update["split"] = "sequences" if several else "zones"
+    if not update:
+        return config
+    return config.model_copy(update={"selection": selection.model_copy(update=update)})
+
+
+def prepare_data(config: TrainingRunConfig, manifest: Manifest | None = None) -> TrainingData:
+    """Select, resample and split the scans of ``config.data.root`` (or of ``manifest``,
+    that dataset already loaded) for training."""
+    loaded = manifest if manifest is not None else load_configured_dataset(config)
+    manifest = _select(loaded, config)
     manifest = resample_by_distance(manifest, config.data.resample_distance)
     notes = [f"{len(manifest)} {config.selection.sensor} scans selected"]
     validation = centres = None

@@ -29,7 +29,14 @@ from vinelpr.training.checkpoint import (
     write_training_checkpoint,
 )
 from vinelpr.training.config import LossConfig, TrainingRunConfig
-from vinelpr.training.data import CloudStore, TrainingData, cache_root, prepare_data
+from vinelpr.training.data import (
+    CloudStore,
+    TrainingData,
+    cache_root,
+    follow_layout,
+    load_configured_dataset,
+    prepare_data,
+)
 from vinelpr.training.distributed import DistContext, init_distributed, shutdown_distributed
 from vinelpr.training.logbook import MetricsLog
 from vinelpr.training.masks import PairMasks
@@ -205,7 +212,9 @@ def _run(
     model = build_training_model(config)
     input_config = training_input_config(model, config.preprocess)
     loss_fn = build_training_loss(config.loss, model.descriptor_dim)
-    data = prepare_data(config)  # a bad configuration fails before the run folder exists
+    manifest = load_configured_dataset(config)
+    config = follow_layout(config, manifest)  # the selection defaults follow the data
+    data = prepare_data(config, manifest)  # a bad configuration fails before the run folder exists
     lock = lock_folder(run_dir, "run", force=force) if context.is_main else nullcontext()
     with lock:
         return _train(config, resume, echo, context, force, model, input_config, loss_fn, data)
