@@ -3,7 +3,9 @@ localisation streams and summaries work on every layout that has the sensors."""
 
 from __future__ import annotations
 
+import os
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +15,23 @@ from vinelpr.config import DataConfig
 from vinelpr.datasets import format_summary, load_dataset, summarize
 from vinelpr.datasets.calibration import write_calibration_yaml
 from vinelpr.datasets.fixture import fixture_extrinsics, make_fixture_dataset
-from vinelpr.datasets.layouts import LAYOUT_NAMES, LAYOUTS, GpsFixes, RunId, detect, get_layout
+from vinelpr.datasets.layouts import (
+    LAYOUT_NAMES,
+    LAYOUTS,
+    GpsFixes,
+    GpsLayout,
+    RunFolder,
+    RunId,
+    detect,
+    get_layout,
+)
+from vinelpr.datasets.layouts.base import subfolders
 from vinelpr.datasets.layouts.generic import write_poses_csv
+from vinelpr.datasets.layouts.tempo_vine import write_gps_csv
+from vinelpr.datasets.report import LoadReport
 from vinelpr.errors import DatasetError
 from vinelpr.fusion.dataset import fuse_dataset
-from vinelpr.io import latlon_to_utm, utm_to_latlon, write_cloud
+from vinelpr.io import latlon_to_utm, read_cloud, utm_to_latlon, write_cloud
 from vinelpr.localize.stream import open_stream
 
 S = 1_000_000_000
@@ -169,3 +183,74 @@ def test_blt_has_one_sensor_to_fuse(tmp_path: Path) -> None:
         fuse_dataset(tmp_path, progress=False)
     with pytest.raises(DatasetError, match="ouster scans only"):
         layout.scan_folder(tmp_path, run, "livox")
+
+
+class FlatLayout(GpsLayout):
+    """A new layout in one class: ``<root>/flat/<run>/<sensor>/<ns>.npz`` + ``gps.csv``."""
+
+    name = "flat"
+    title = "flat export"
+    signature = "flat/ folder"
+    gps_name = "gps.csv"
+
+    def find(self, root: Path) -> Path | None:
+        return root / "flat" if (root / "flat").is_dir() else None
+
+    def base(self, root: str | os.PathLike[str]) -> Path:
+        return Path(root) / "flat"
+
+    def parse_run(self, site: str, folder_name: str) -> RunId | None:
+        return RunId("", "", folder_name)
+
+    def run_folder(self, root: str | os.PathLike[str], run: RunId) -> Path:
+        return self.base(root) / run.run
+
+    def scan_folder(self, root: str | os.PathLike[str], run: RunId, sensor: str) -> Path:
+        return self.run_folder(root, run) / sensor
+
+    def gps_file(self, root: str | os.PathLike[str], run: RunId) -> Path:
+        return self.run_folder(root, run) / "gps.csv"
+
+    def runs(
+        self, root: str | os.PathLike[str], report: LoadReport | None = None
+    ) -> list[RunFolder]:
+        return [
+            RunFolder(
+                RunId("", "", d.name), d, d.name, {s.name: s for s in subfolders(d)}, d / "gps.csv"
+            )
+            for d in subfolders(self.base(root))
+        ]
+
+    def campaign_info(self, base: Path, runs: Sequence[RunFolder], report: LoadReport) -> dict:
+        return {}
+
+    def write_gps(self, root: str | os.PathLike[str], run: RunId, fixes: GpsFixes) -> Path:
+        path = self.gps_file(root, run)
+        return write_gps_csv(
+            path, fixes.timestamps, fixes.latitude, fixes.longitude, fixes.altitude, fixes.status
+        )
+
+
+def test_a_new_layout_is_one_class_and_one_registry_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(LAYOUTS, "flat", FlatLayout())  # the registry line
+    tempo = tmp_path / "tempo"
+    make_fixture_dataset(tempo, runs=("run1",), campaigns={"05": ("2025-06-25", "flowering")})
+    source = load_dataset(tempo, warn=False)
+    flat = tmp_path / "flat_data"
+    layout = get_layout("flat")
+    for (_, _, run_name), rows in source.groups(("site", "campaign", "run")):
+        run = RunId("", "", run_name)
+        scans = source.select(rows)
+        for stamp, path, sensor in zip(scans.timestamp, scans.path, scans.sensor, strict=True):
+            layout.write_scan(flat, run, sensor, int(stamp), read_cloud(path), "npz")
+        gps = next(r.gps for r in get_layout("tempo_vine").runs(tempo) if r.id.run == run_name)
+        shutil.copy2(gps, layout.gps_file(flat, run))
+    write_calibration_yaml(flat, fixture_extrinsics(), common_frame="livox")
+    manifest = load_dataset(flat, warn=False)
+    assert manifest.dataset.tolist() == ["flat"] * len(source)
+    np.testing.assert_allclose(np.sort(manifest.easting), np.sort(source.easting))
+    assert fuse_dataset(flat, progress=False).pairs == fuse_dataset(tempo, progress=False).pairs
+    with open_stream(flat, ("livox", "velodyne")) as stream:
+        assert len(stream) > 0 and stream.report.runs == ["run1"]
