@@ -11,7 +11,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vinelpr.config import DataConfig
 from vinelpr.datasets import format_summary, load_dataset, summarize
 from vinelpr.datasets.calibration import write_calibration_yaml
 from vinelpr.datasets.fixture import fixture_extrinsics, make_fixture_dataset
@@ -33,6 +32,7 @@ from vinelpr.errors import DatasetError
 from vinelpr.fusion.dataset import fuse_dataset
 from vinelpr.io import latlon_to_utm, read_cloud, utm_to_latlon, write_cloud
 from vinelpr.localize.stream import open_stream
+from vinelpr.training.config import TrainingRunConfig
 
 S = 1_000_000_000
 
@@ -42,9 +42,10 @@ def test_registry_is_the_one_spelling() -> None:
     assert get_layout("tempo-vine") is LAYOUTS["tempo_vine"]  # older saved configs
     with pytest.raises(DatasetError, match=r"unknown layout 'kitti'.*tempo_vine"):
         get_layout("kitti")
-    assert DataConfig(layout="tempo-vine").layout == "tempo_vine"
+    old = TrainingRunConfig.model_validate({"data": {"layout": "tempo-vine"}})
+    assert old.data.layout == "tempo_vine"
     with pytest.raises(ValueError, match="unknown layout 'kitti'"):
-        DataConfig(layout="kitti")
+        TrainingRunConfig.model_validate({"data": {"layout": "kitti"}})
 
 
 def _fixes(n: int, t0: int) -> GpsFixes:

@@ -131,7 +131,9 @@ class DataConfig(StrictModel):
 
     root: Path | None = None
     layout: str = Field(
-        "auto", description="'auto' or a registered layout: tempo_vine, blt, generic"
+        "auto",
+        description="'auto' or a layout of vinelpr.datasets.layouts (checked by the configs "
+        "that read data, e.g. TrainingRunConfig)",
     )
     sensors: list[str] = Field(default_factory=lambda: ["livox", "velodyne"])
     resample_distance: float = Field(
@@ -161,18 +163,6 @@ class DataConfig(StrictModel):
     poses: str | None = Field(
         None, description="generic sequences: the pose file, relative to each sequence"
     )
-
-    @field_validator("layout")
-    @classmethod
-    def _known_layout(cls, value: str) -> str:
-        # deferred: vinelpr.datasets imports this module
-        from vinelpr.datasets.layouts import canonical_name
-        from vinelpr.errors import DatasetError
-
-        try:
-            return canonical_name(value)
-        except DatasetError as exc:
-            raise ValueError(str(exc)) from None
 
     @model_validator(mode="after")
     def _check(self) -> DataConfig:

@@ -17,6 +17,8 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from vinelpr.config import StrictModel, VinelprConfig
+from vinelpr.datasets.layouts import canonical_name
+from vinelpr.errors import DatasetError
 
 __all__ = [
     "AugmentConfig",
@@ -252,3 +254,14 @@ class TrainingRunConfig(VinelprConfig):
     loss: LossConfig = Field(default_factory=LossConfig)
     augment: AugmentConfig = Field(default_factory=AugmentConfig)
     validation: ValidationConfig = Field(default_factory=ValidationConfig)
+
+    @model_validator(mode="after")
+    def _known_layout(self) -> TrainingRunConfig:
+        """``data.layout`` is ``auto`` or a registered layout, in its one spelling."""
+        try:
+            name = canonical_name(self.data.layout)
+        except DatasetError as exc:
+            raise ValueError(f"data.layout: {exc}") from None
+        if name != self.data.layout:
+            self.data.layout = name
+        return self
