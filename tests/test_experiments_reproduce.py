@@ -19,7 +19,13 @@ from vinelpr.errors import ConfigError
 from vinelpr.experiments.paper import PAPER_RESULTS
 from vinelpr.experiments.report import format_result_table
 from vinelpr.experiments.reproduce import reproduce
-from vinelpr.experiments.spec import available_experiments, load_common, load_experiment
+from vinelpr.experiments.spec import (
+    PACKAGED_EXPERIMENTS,
+    available_experiments,
+    experiments_folder,
+    load_common,
+    load_experiment,
+)
 from vinelpr.experiments.tables import Cell, ResultTable
 from vinelpr.experiments.workspace import recall_from_per_query
 
@@ -60,6 +66,27 @@ def test_unknown_experiment_key_and_name_are_clear_errors(tmp_path: Path) -> Non
         load_experiment("y", tmp_path)
     with pytest.raises(ConfigError, match="unknown scale"):
         load_common(EXPERIMENTS).scale("huge")
+
+
+def test_experiments_folder_order(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """--experiments first, then ./configs/experiments with a common.yaml, then the
+    packaged copy; the checkout's configs/ is a link to the packaged copy."""
+    assert EXPERIMENTS.resolve() == PACKAGED_EXPERIMENTS.resolve()
+    monkeypatch.chdir(tmp_path)
+    assert experiments_folder() == PACKAGED_EXPERIMENTS
+    assert "demo" in available_experiments()
+    assert load_experiment("demo").folder == PACKAGED_EXPERIMENTS.resolve()
+    local = tmp_path / "configs" / "experiments"
+    local.mkdir(parents=True)
+    assert experiments_folder() == PACKAGED_EXPERIMENTS  # no common.yaml: not a folder
+    (local / "common.yaml").write_text("methods: {}\nscales: {}\n")
+    assert experiments_folder() == Path("configs") / "experiments"
+    assert experiments_folder(tmp_path) == tmp_path
+    result = CliRunner().invoke(main, ["reproduce", "--list"])
+    assert result.exit_code == 0 and "configs/experiments" in result.output
+    result = CliRunner().invoke(main, ["reproduce", "--list", "--experiments", str(EXPERIMENTS)])
+    assert result.exit_code == 0, result.output
+    assert result.output.split()[3:] == available_experiments(EXPERIMENTS)
 
 
 def test_recall_from_per_query_matches_a_hand_computed_example(tmp_path: Path) -> None:

@@ -270,7 +270,8 @@ experiments_dir_option = click.option(
     "experiments_dir",
     type=click.Path(file_okay=False, path_type=Path),
     default=None,
-    help="Experiments folder (default: configs/experiments).",
+    help="Experiments folder (default: ./configs/experiments when it has a common.yaml, "
+    "else the experiments installed with vinelpr).",
 )
 
 
@@ -295,7 +296,7 @@ experiments_dir_option = click.option(
     "--scale",
     default="demo",
     show_default=True,
-    help="Scale of configs/experiments/common.yaml (tiny: a smoke test in about a minute).",
+    help="Scale of the experiments folder's common.yaml (tiny: a smoke test in about a minute).",
 )
 @click.option("--threads", type=int, default=2, show_default=True)
 @experiments_dir_option
@@ -323,7 +324,7 @@ def demo(
 
 
 @main.command()
-@click.argument("experiment")
+@click.argument("experiment", required=False)
 @click.option(
     "--data",
     type=click.Path(file_okay=False, path_type=Path),
@@ -364,9 +365,12 @@ def demo(
     show_default=True,
     help="Device for describing scans and training heads (cpu, cuda, cuda:N).",
 )
+@click.option(
+    "--list", "list_only", is_flag=True, help="List the experiments of the folder and exit."
+)
 @_friendly_errors
 def reproduce(
-    experiment: str,
+    experiment: str | None,
     data: Path | None,
     blt_data: Path | None,
     scale: str,
@@ -376,10 +380,24 @@ def reproduce(
     seed: int,
     threads: int,
     device: str,
+    list_only: bool,
 ) -> None:
-    """Reproduce a table or figure of the paper (EXPERIMENT: a name in configs/experiments,
-    e.g. fusion-ablation, cross-sensor, rerank-ablation, blt-rerank, compute,
-    cross-season, final, all; or a YAML path). Resumes where an earlier run stopped."""
+    """Reproduce a table or figure of the paper (EXPERIMENT: a name in the experiments
+    folder, e.g. fusion-ablation, cross-sensor, rerank-ablation, blt-rerank, compute,
+    cross-season, final, all; or a YAML path). Resumes where an earlier run stopped.
+
+    The experiments folder is --experiments DIR, else ./configs/experiments when it
+    holds a common.yaml, else the copy installed with vinelpr (--list shows which)."""
+    if list_only:
+        from vinelpr.experiments.spec import available_experiments, experiments_folder
+
+        folder = experiments_folder(experiments_dir)
+        click.echo(f"experiments in {folder}:")
+        for name in available_experiments(folder):
+            click.echo(f"  {name}")
+        return
+    if experiment is None:
+        raise click.UsageError("give an EXPERIMENT (see --list)")
     from vinelpr.experiments.reproduce import reproduce as run_reproduce
 
     words = ["vinelpr reproduce", experiment, "--scale", scale]

@@ -1,4 +1,7 @@
-"""``vinelpr reproduce``: run experiments of ``configs/experiments/`` and write their report.
+"""``vinelpr reproduce``: run experiments of an experiments folder and write their report.
+
+The folder is :func:`vinelpr.experiments.spec.experiments_folder`: ``--experiments DIR``,
+else ``configs/experiments`` in the working directory, else the packaged copy.
 
 Everything is resumable: trained models are found again by configuration hash (an
 unfinished one resumes from its last epoch), heads and evaluations by the hash of

@@ -1,4 +1,12 @@
-"""Experiment specifications: the YAML files of ``configs/experiments/``.
+"""Experiment specifications: the YAML files of an experiments folder.
+
+The folder is found by :func:`experiments_folder`, in this order:
+
+1. the folder given explicitly (``--experiments DIR``, ``folder=``);
+2. ``configs/experiments`` in the working directory, when it holds a ``common.yaml``
+   (a checkout, or a copy a user edits);
+3. the copy shipped inside the package (:data:`PACKAGED_EXPERIMENTS`), so an
+   installed ``vinelpr`` runs its experiments from any folder.
 
 An experiment file names its ``kind`` (the table or figure of the paper it
 reproduces) and the parameters of that kind (methods, sensors, stages, ...). The
@@ -19,6 +27,8 @@ from vinelpr.errors import ConfigError
 
 __all__ = [
     "EXPERIMENT_KINDS",
+    "PACKAGED_CONFIGS",
+    "PACKAGED_EXPERIMENTS",
     "CommonSpec",
     "ExperimentSpec",
     "MethodSpec",
@@ -26,9 +36,16 @@ __all__ = [
     "ScaleSpec",
     "SimulateSpec",
     "available_experiments",
+    "experiments_folder",
     "load_common",
     "load_experiment",
 ]
+
+#: The training configurations shipped with the package (``configs/`` of a checkout
+#: is a link to this folder).
+PACKAGED_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+#: The experiment specifications shipped with the package.
+PACKAGED_EXPERIMENTS = PACKAGED_CONFIGS / "experiments"
 
 ExperimentKind = Literal[
     "fusion_ablation",
@@ -159,14 +176,27 @@ def _validate(model: type[StrictModel], data: dict[str, Any], path: Path) -> Any
         raise ConfigError(f"{path}: {format_validation_error(exc)}") from None
 
 
-def available_experiments(folder: str | Path) -> list[str]:
-    """Names of the experiment files in ``folder`` (``common.yaml`` excluded)."""
-    base = Path(folder)
+def experiments_folder(folder: str | Path | None = None) -> Path:
+    """The experiments folder to use: ``folder`` when given, else
+    ``./configs/experiments`` when it holds a ``common.yaml``, else the packaged copy."""
+    if folder is not None:
+        return Path(folder)
+    local = Path("configs") / "experiments"
+    if (local / "common.yaml").is_file():
+        return local
+    return PACKAGED_EXPERIMENTS
+
+
+def available_experiments(folder: str | Path | None = None) -> list[str]:
+    """Names of the experiment files in ``folder`` (``common.yaml`` excluded; default:
+    :func:`experiments_folder`)."""
+    base = experiments_folder(folder)
     return sorted(p.stem for p in base.glob("*.yaml") if p.stem != "common")
 
 
 def load_experiment(name_or_path: str | Path, folder: str | Path | None = None) -> ExperimentSpec:
-    """An experiment by name (``folder/<name>.yaml``) or by path to its YAML file.
+    """An experiment by name (``<name>.yaml`` in :func:`experiments_folder`) or by path
+    to its YAML file.
 
     The file's ``name`` must match its file name, so reports and caches never mix
     two experiments.
@@ -175,14 +205,14 @@ def load_experiment(name_or_path: str | Path, folder: str | Path | None = None) 
     if candidate.suffix in (".yaml", ".yml"):
         path = candidate
     else:
-        base = Path(folder) if folder is not None else Path("configs") / "experiments"
+        base = experiments_folder(folder)
         path = base / f"{name_or_path}.yaml"
         if not path.is_file():
             known = available_experiments(base) if base.is_dir() else []
             where = f"known: {', '.join(known)}" if known else f"{base} does not exist"
             raise ConfigError(
-                f"no experiment {str(name_or_path)!r} in {base} ({where}); run from the "
-                "repository root or pass --experiments DIR"
+                f"no experiment {str(name_or_path)!r} in {base} ({where}); give a YAML "
+                "path or pass --experiments DIR"
             )
     data = read_yaml_mapping(path, "experiment")
     data.setdefault("folder", str(path.parent.resolve()))
