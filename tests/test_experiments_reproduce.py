@@ -16,12 +16,14 @@ from click.testing import CliRunner
 
 from vinelpr.cli import main
 from vinelpr.errors import ConfigError
+from vinelpr.experiments.catalog import EXPERIMENTS as EXPERIMENT_FUNCTIONS
 from vinelpr.experiments.paper import PAPER_RESULTS
 from vinelpr.experiments.report import format_result_table
 from vinelpr.experiments.reproduce import reproduce
 from vinelpr.experiments.spec import (
     PACKAGED_EXPERIMENTS,
     available_experiments,
+    experiment_kinds,
     experiments_folder,
     load_common,
     load_experiment,
@@ -66,6 +68,13 @@ def test_unknown_experiment_key_and_name_are_clear_errors(tmp_path: Path) -> Non
         load_experiment("y", tmp_path)
     with pytest.raises(ConfigError, match="unknown scale"):
         load_common(EXPERIMENTS).scale("huge")
+
+
+def test_experiment_kinds_are_the_catalog_and_suite(tmp_path: Path) -> None:
+    assert experiment_kinds() == (*EXPERIMENT_FUNCTIONS, "suite")
+    (tmp_path / "x.yaml").write_text("name: x\ntitle: t\nkind: table9\n")
+    with pytest.raises(ConfigError, match=r"unknown experiment kind 'table9'; known: .*final"):
+        load_experiment("x", tmp_path)
 
 
 def test_experiments_folder_order(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
 from torch import nn
 
 from vinelpr.errors import ConfigError, VinelprError
+from vinelpr.model_names import MODEL_NAMES
 from vinelpr.models import (
     MODELS,
     BatchError,
@@ -27,6 +31,7 @@ from vinelpr.models import (
 from vinelpr.models.layers import ECA, eca_kernel_size
 from vinelpr.preprocess.backbone import ModelInput
 from vinelpr.sparse import Conv3d, ConvTranspose3d, SparseTensor
+from vinelpr.training.config import ModelSection
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -68,6 +73,24 @@ def _eca_block(c_in: int, p: int) -> int:
 
 def test_registry_names() -> None:
     assert set(MODELS) == {"minkunext_vine", "minkunext", "minkloc3dv2", "pointnetvlad"}
+
+
+def test_the_names_table_is_the_registry_and_validates_training_configs() -> None:
+    assert tuple(MODELS) == MODEL_NAMES
+    assert all(cls.name == name for name, cls in MODELS.items())
+    for name in MODEL_NAMES:
+        assert ModelSection(name=name).name == name
+    with pytest.raises(ValidationError, match="'minkloc3dv2' or 'pointnetvlad'"):
+        ModelSection(name="resnet")
+
+
+def test_model_names_and_the_cli_import_without_torch() -> None:
+    code = (
+        "import sys, vinelpr.model_names, vinelpr.cli, vinelpr.experiments.spec\n"
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
 
 
 @pytest.mark.parametrize(

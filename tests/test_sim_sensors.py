@@ -6,11 +6,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from vinelpr.errors import ConfigError
+from vinelpr.sim import config
+from vinelpr.sim.config import SensorConfig
 from vinelpr.sim.sensors import (
     MID360_ELEVATION_DEG,
     OS1_16_ELEVATIONS_DEG,
+    SENSOR_MODELS,
     VLP16_FIRING_ORDER_DEG,
     sensor_model,
 )
@@ -180,3 +184,14 @@ def test_detection_range_follows_reflectivity_data_sheet() -> None:
 def test_unknown_sensor_model_is_a_config_error() -> None:
     with pytest.raises(ConfigError, match="unknown sensor model"):
         sensor_model("hdl64")
+
+
+def test_sensor_registry_is_what_the_configuration_accepts() -> None:
+    assert set(SENSOR_MODELS) == {"vlp16", "mid360", "os1_16"}
+    assert config.SENSOR_MODELS is SENSOR_MODELS
+    for model in SENSOR_MODELS:
+        assert sensor_model(model).model == model
+        assert len(sensor_model(model).pattern(0).azimuth) > 0
+        assert SensorConfig(name="s", model=model).model == model
+    with pytest.raises(ValidationError, match="'vlp16', 'mid360' or 'os1_16'"):
+        SensorConfig(name="s", model="hdl64")

@@ -425,6 +425,9 @@ def compute(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
     return result
 
 
+#: Every experiment kind by name: the one list of kinds, against which an experiment
+#: file's ``kind`` is validated (:func:`vinelpr.experiments.spec.experiment_kinds`, which
+#: adds ``suite``).
 EXPERIMENTS: dict[str, Callable[[Workspace, ExperimentSpec], ExperimentResult]] = {
     "fusion_ablation": fusion_ablation,
     "cross_sensor": cross_sensor,

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from vinelpr.experiments.catalog import ExperimentResult, run_experiment
 from vinelpr.experiments.report import write_report
-from vinelpr.experiments.spec import ExperimentSpec, load_common, load_experiment
+from vinelpr.experiments.spec import SUITE, ExperimentSpec, load_common, load_experiment
 from vinelpr.experiments.workspace import Workspace
 
 __all__ = ["ReproduceResult", "reproduce", "shown_path"]
@@ -173,7 +173,7 @@ def reproduce(
     common.scale(scale)  # an unknown scale fails before any work
     specs: list[ExperimentSpec] = (
         [load_experiment(name, spec.folder) for name in spec.include]
-        if spec.kind == "suite"
+        if spec.kind == SUITE
         else [spec]
     )
     out = Path(out) if out is not None else Path("runs") / f"reproduce-{spec.name}-{scale}"

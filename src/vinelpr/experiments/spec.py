@@ -20,15 +20,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from vinelpr.config import StrictModel, format_validation_error, read_yaml_mapping
 from vinelpr.errors import ConfigError
 
 __all__ = [
-    "EXPERIMENT_KINDS",
     "PACKAGED_CONFIGS",
     "PACKAGED_EXPERIMENTS",
+    "SUITE",
     "CommonSpec",
     "ExperimentSpec",
     "MethodSpec",
@@ -36,6 +36,7 @@ __all__ = [
     "ScaleSpec",
     "SimulateSpec",
     "available_experiments",
+    "experiment_kinds",
     "experiments_folder",
     "load_common",
     "load_experiment",
@@ -47,17 +48,19 @@ PACKAGED_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 #: The experiment specifications shipped with the package.
 PACKAGED_EXPERIMENTS = PACKAGED_CONFIGS / "experiments"
 
-ExperimentKind = Literal[
-    "fusion_ablation",
-    "cross_sensor",
-    "rerank_ablation",
-    "blt_rerank",
-    "compute",
-    "cross_season",
-    "final",
-    "suite",
-]
-EXPERIMENT_KINDS: tuple[str, ...] = ExperimentKind.__args__  # type: ignore[attr-defined]
+#: The kind of an experiment that runs others (its ``include``, in order); every other
+#: kind names a function of :data:`vinelpr.experiments.catalog.EXPERIMENTS`.
+SUITE = "suite"
+
+
+def experiment_kinds() -> tuple[str, ...]:
+    """Every valid ``kind``: the catalog's experiments, then ``suite``."""
+    # imported here: the catalog imports this module (and the workspace behind it)
+    from vinelpr.experiments.catalog import EXPERIMENTS
+
+    return (*EXPERIMENTS, SUITE)
+
+
 DatasetKind = Literal["tempo_vine", "blt"]
 
 
@@ -143,7 +146,7 @@ class ExperimentSpec(StrictModel):
 
     name: str
     title: str
-    kind: ExperimentKind
+    kind: str
     description: str = ""
     dataset: DatasetKind = "tempo_vine"
     protocol: Literal["tempo_vine", "zones"] = "tempo_vine"
@@ -159,9 +162,17 @@ class ExperimentSpec(StrictModel):
     include: list[str] = Field(default_factory=list)
     folder: Path = Path(".")
 
+    @field_validator("kind")
+    @classmethod
+    def _known_kind(cls, kind: str) -> str:
+        kinds = experiment_kinds()
+        if kind not in kinds:
+            raise ValueError(f"unknown experiment kind {kind!r}; known: {', '.join(kinds)}")
+        return kind
+
     @model_validator(mode="after")
     def _check(self) -> ExperimentSpec:
-        if self.kind == "suite" and not self.include:
+        if self.kind == SUITE and not self.include:
             raise ValueError("a suite needs `include`: the experiments it runs")
         for inputs in self.rerank_inputs:
             if not {"q", "d"} <= set(inputs) or not set(inputs) <= {"q", "d", "q*d", "q-d"}:

@@ -1,23 +1,36 @@
-"""Model names -> classes, and :func:`build_model`."""
+"""Model names -> classes, and :func:`build_model`.
+
+The names and the classes behind them are listed once, in
+:data:`vinelpr.model_names.MODEL_CLASSES` (importable without torch, so configurations
+validate a model name without building anything); :data:`MODELS` imports those classes.
+"""
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 from pydantic import ValidationError
 
 from vinelpr.config import format_validation_error
 from vinelpr.errors import ConfigError
+from vinelpr.model_names import MODEL_CLASSES
 from vinelpr.models.base import DescriptorModel
-from vinelpr.models.minkloc3dv2 import MinkLoc3Dv2
-from vinelpr.models.minkunext import MinkUNeXt, MinkUNeXtVine
-from vinelpr.models.pointnetvlad import PointNetVLAD
 
 __all__ = ["MODELS", "build_model", "model_config"]
 
+
+def _import_class(name: str, target: str) -> type[DescriptorModel]:
+    module, _, attribute = target.partition(":")
+    cls = getattr(importlib.import_module(module), attribute)
+    if cls.name != name:
+        raise ImportError(f"{target} is named {cls.name!r}, listed as {name!r}")
+    return cls
+
+
 #: Every trainable descriptor model by name.
 MODELS: dict[str, type[DescriptorModel]] = {
-    cls.name: cls for cls in (MinkUNeXtVine, MinkUNeXt, MinkLoc3Dv2, PointNetVLAD)
+    name: _import_class(name, target) for name, target in MODEL_CLASSES.items()
 }
 
 

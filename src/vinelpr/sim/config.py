@@ -17,6 +17,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from vinelpr.sim.sensors import SENSOR_MODELS
+
 __all__ = [
     "SENSOR_MODELS",
     "BlockConfig",
@@ -31,8 +33,9 @@ __all__ = [
     "VariationConfig",
 ]
 
-#: Sensor model names understood by :mod:`vinelpr.sim.sensors`.
-SENSOR_MODELS: tuple[str, ...] = ("vlp16", "mid360", "os1_16")
+#: A name of :data:`vinelpr.sim.sensors.SENSOR_MODELS` (re-exported here); an unknown
+#: one fails validation with the list of names.
+SensorModelName = Literal[SENSOR_MODELS]  # type: ignore[valid-type]
 
 RunKind = Literal["run1", "run2", "run3", "loop"]
 
@@ -128,7 +131,7 @@ class SensorConfig(_Model):
         pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
         description="sensor name used in the output layout: livox, velodyne, ouster",
     )
-    model: Literal["vlp16", "mid360", "os1_16"]
+    model: SensorModelName
     xyz_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     frame_phase_s: float = Field(0.0, ge=0.0, lt=0.1, description="start of frames after 0.1 s")

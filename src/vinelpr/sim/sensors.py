@@ -21,6 +21,7 @@ frames shipped with the tests.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,7 @@ from vinelpr.errors import ConfigError
 __all__ = [
     "MID360_ELEVATION_DEG",
     "OS1_16_ELEVATIONS_DEG",
+    "SENSOR_MODELS",
     "VLP16_FIRING_ORDER_DEG",
     "Pattern",
     "SensorModel",
@@ -146,13 +148,11 @@ class SensorModel:
 
     def pattern(self, frame_index: int) -> Pattern:
         """The rays of frame ``frame_index`` of a continuous stream of frames."""
-        if self.model == "vlp16":
-            return _vlp16(frame_index, self.frame_period_s)
-        if self.model == "os1_16":
-            return _os1_16(self.frame_period_s)
-        if self.model == "mid360":
-            return _mid360(frame_index, self.frame_period_s)
-        raise ConfigError(f"unknown sensor model {self.model!r}")
+        try:
+            firing = _PATTERNS[self.model]
+        except KeyError:
+            raise ConfigError(_unknown(self.model)) from None
+        return firing(frame_index, self.frame_period_s)
 
 
 #: Data-sheet parameters. VLP-16: 100 m range (the real revolution in the tests has
@@ -200,14 +200,21 @@ _MODELS: dict[str, SensorModel] = {
 }
 
 
+#: Every sensor model by name: the one list of names, which
+#: :class:`vinelpr.sim.config.SensorConfig` validates ``model`` against.
+SENSOR_MODELS: tuple[str, ...] = tuple(_MODELS)
+
+
+def _unknown(model: str) -> str:
+    return f"unknown sensor model {model!r}; expected one of {sorted(SENSOR_MODELS)}"
+
+
 def sensor_model(model: str) -> SensorModel:
     """The default parameters of a sensor model (``vlp16``, ``mid360``, ``os1_16``)."""
     try:
         return _MODELS[model]
     except KeyError:
-        raise ConfigError(
-            f"unknown sensor model {model!r}; expected one of {sorted(_MODELS)}"
-        ) from None
+        raise ConfigError(_unknown(model)) from None
 
 
 def _frame_phase(frame_index: int) -> float:
@@ -290,3 +297,12 @@ def _mid360(frame_index: int, period: float, points_per_s: float = 200_000.0) ->
         np.broadcast_to(t[None, :], el.shape).ravel(order="F"),
         np.broadcast_to(k.astype(np.int16), el.shape).ravel(order="F"),
     )
+
+
+#: The firing pattern of each model in :data:`SENSOR_MODELS`: ``(frame_index, period)``
+#: -> the frame's rays.
+_PATTERNS: dict[str, Callable[[int, float], Pattern]] = {
+    "vlp16": _vlp16,
+    "os1_16": lambda frame_index, period: _os1_16(period),
+    "mid360": _mid360,
+}

@@ -17,6 +17,7 @@ from typing import Any, Literal
 from pydantic import Field, model_validator
 
 from vinelpr.config import StrictModel, VinelprConfig
+from vinelpr.model_names import MODEL_NAMES
 
 __all__ = [
     "AugmentConfig",
@@ -34,11 +35,17 @@ __all__ = [
 ]
 
 
-class ModelSection(StrictModel):
-    """Which backbone to train; ``options`` are fields of the model's own configuration
-    (e.g. ``encoder_channels``, ``descriptor_dim``), validated when it is built."""
+#: A name of :data:`vinelpr.model_names.MODEL_NAMES`; an unknown one fails validation
+#: with the list of names.
+ModelName = Literal[MODEL_NAMES]  # type: ignore[valid-type]
 
-    name: Literal["minkunext_vine", "minkunext", "minkloc3dv2", "pointnetvlad"] = "minkunext_vine"
+
+class ModelSection(StrictModel):
+    """Which backbone to train (a name of :data:`vinelpr.model_names.MODEL_NAMES`);
+    ``options`` are fields of the model's own configuration (e.g. ``encoder_channels``,
+    ``descriptor_dim``), validated when it is built."""
+
+    name: ModelName = "minkunext_vine"
     options: dict[str, Any] = Field(default_factory=dict)
 
 
