@@ -44,9 +44,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 
 from vinelpr.sim import get_preset, simulate
-from vinelpr.sim.pipeline import FrameRenderer
 from vinelpr.sim.plan import FRAME_PERIOD_S, sensor_mount
 from vinelpr.sim.presets import with_selection
+from vinelpr.sim.renderer import FrameRenderer
 from vinelpr.sim.scan import ScanPoints, SceneCaster, render_scan
 from vinelpr.sim.sensors import Pattern, sensor_model
 from vinelpr.sim.trajectory import Trajectory

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from vinelpr.sim import get_preset
-from vinelpr.sim.pipeline import FrameRenderer
 from vinelpr.sim.plan import sensor_mount
 from vinelpr.sim.presets import with_selection
+from vinelpr.sim.renderer import FrameRenderer
 from vinelpr.sim.scan import label_of, render_scan
 from vinelpr.sim.sensors import sensor_model
 

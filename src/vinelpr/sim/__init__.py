@@ -10,15 +10,24 @@ Modules: ``config`` (typed configuration), ``presets``, ``phenology`` (season
 parameters), ``layout`` (permanent structure), ``foliage`` and ``world`` (the
 surfaces of one campaign), ``raycast`` (Embree and a numpy oracle), ``sensors``
 (VLP-16, Mid-360, OS1-16), ``trajectory``, ``gps``, ``scan`` (rendering a
-frame), ``plan``, ``output`` / ``blt`` (writers), ``pipeline``, ``preview`` and
-``preview_gallery`` (pictures of each sensor at each stage).
+frame), ``plan``, ``output`` / ``blt`` (writers), ``renderer`` (frames of one
+configuration), ``pipeline``, ``preview`` and ``preview_gallery`` (pictures of each
+sensor at each stage).
+
+Submodules import each other, never this package. ``simulate`` and ``SimResult`` are
+loaded from :mod:`vinelpr.sim.pipeline` on first use, so importing the configuration
+or the presets does not load the renderer and the writers.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from vinelpr.sim.config import CampaignConfig, SensorConfig, SimConfig
-from vinelpr.sim.pipeline import SimResult, simulate
 from vinelpr.sim.presets import PRESETS, get_preset
+
+if TYPE_CHECKING:
+    from vinelpr.sim.pipeline import SimResult, simulate
 
 __all__ = [
     "PRESETS",
@@ -29,3 +38,11 @@ __all__ = [
     "get_preset",
     "simulate",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("SimResult", "simulate"):
+        from vinelpr.sim import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

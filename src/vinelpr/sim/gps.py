@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vinelpr.io.gps import latlon_to_utm, utm_to_latlon
 from vinelpr.sim.config import GpsConfig
 from vinelpr.sim.noise import ou_noise
 from vinelpr.sim.trajectory import Trajectory, pose_matrices
@@ -34,8 +35,6 @@ class SiteFrame:
 
     @staticmethod
     def from_latlon(lat: float, lon: float, heading_deg: float) -> SiteFrame:
-        from vinelpr.io import latlon_to_utm
-
         e, n, zone = latlon_to_utm(np.array([lat]), np.array([lon]))
         return SiteFrame(float(np.asarray(e)[0]), float(np.asarray(n)[0]), str(zone), heading_deg)
 
@@ -49,8 +48,6 @@ class SiteFrame:
 
     def to_latlon(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(latitude, longitude) in degrees of site-frame points (N, 2)."""
-        from vinelpr.io import utm_to_latlon
-
         e, n = self.to_utm(xy)
         lat, lon = utm_to_latlon(e, n, self.zone)
         return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)

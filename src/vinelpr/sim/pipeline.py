@@ -21,55 +21,26 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from vinelpr.errors import ConfigError
-from vinelpr.sim import output
 from vinelpr.sim.config import SimConfig
 from vinelpr.sim.gps import SiteFrame
-from vinelpr.sim.layout import Layout, build_layout
-from vinelpr.sim.plan import RunPlan, plan_runs, run_trajectory, sensor_mount
+from vinelpr.sim.layout import build_layout
+from vinelpr.sim.output import (
+    WORLD_FILE,
+    WORLD_FORMAT,
+    layout_root,
+    write_campaign_table,
+    write_extrinsics,
+    write_run_gps,
+    write_world_json,
+)
+from vinelpr.sim.plan import RunPlan, plan_runs
 from vinelpr.sim.presets import get_preset, with_selection
-from vinelpr.sim.scan import ScanPoints, SceneCaster, render_scan
-from vinelpr.sim.seeding import rng_for
-from vinelpr.sim.sensors import sensor_model
-from vinelpr.sim.trajectory import Trajectory
-from vinelpr.sim.variation import apply_run_variation
-from vinelpr.sim.world import World, build_world
+from vinelpr.sim.preview import write_preview
+from vinelpr.sim.renderer import ChunkStats, FrameJob, FrameRenderer
 
-__all__ = ["ChunkStats", "FrameJob", "FrameRenderer", "SimResult", "simulate"]
+__all__ = ["SimResult", "simulate"]
 
 _CHUNK = 12
-
-
-@dataclass(frozen=True)
-class FrameJob:
-    """A chunk of frames of one sensor in one run."""
-
-    campaign: str
-    block: str
-    kind: str
-    site: str
-    folder: str
-    sensor: str
-    frame_index: tuple[int, ...]
-    start_s: tuple[float, ...]
-    timestamp_ns: tuple[int, ...]
-
-
-@dataclass
-class ChunkStats:
-    """Scans and points written by a chunk, and the CPU seconds of its three phases."""
-
-    scans: int = 0
-    points: int = 0
-    world_cpu_s: float = 0.0  # building the campaign's world and the run's ray-casting scene
-    render_cpu_s: float = 0.0
-    write_cpu_s: float = 0.0
-
-    def add(self, other: ChunkStats) -> None:
-        self.scans += other.scans
-        self.points += other.points
-        self.world_cpu_s += other.world_cpu_s
-        self.render_cpu_s += other.render_cpu_s
-        self.write_cpu_s += other.write_cpu_s
 
 
 @dataclass(frozen=True)
@@ -116,87 +87,6 @@ class SimResult:
             )
         lines += [f"  {name}: {path}" for name, path in self.files.items()]
         return "\n".join(lines)
-
-
-class FrameRenderer:
-    """Renders frames of one configuration; caches the layout, one campaign world, the
-    ray-casting scene of one run and the trajectories."""
-
-    def __init__(self, cfg: SimConfig, root: Path | None = None, backend: str = "embree") -> None:
-        self.cfg = cfg
-        self.root = root
-        self.backend = backend
-        self.layout: Layout = build_layout(cfg)
-        self._world_id: str | None = None
-        self._world: World | None = None
-        self._scene_id: tuple[str, str, str] | None = None
-        self._scene: SceneCaster | None = None
-        self._trajectories: dict[tuple[str, str, str], Trajectory] = {}
-        self._sensors = {s.name: s for s in cfg.sensors}
-        self._campaigns = {c.id: c for c in cfg.campaigns}
-
-    def world(self, campaign: str) -> World:
-        """The world of a campaign's date, before any run's variation (the last one is kept)."""
-        if self._world_id != campaign or self._world is None:
-            self._world = None  # free the previous world before building the next
-            self._world = build_world(self.cfg, self.layout, self._campaigns[campaign])
-            self._world_id = campaign
-        return self._world
-
-    def scene(self, campaign: str, block: str = "vineyard", kind: str = "run1") -> SceneCaster:
-        """The ray caster of one run's world: the campaign's world with the run's wind,
-        people and vehicles (the last one is kept)."""
-        key = (campaign, block, kind)
-        if self._scene_id != key or self._scene is None:
-            self._scene = None
-            rng = rng_for(self.cfg.seed, "variation", campaign, block, kind)
-            world = apply_run_variation(self.world(campaign), self.layout, self.cfg.variation, rng)
-            self._scene = SceneCaster(world, self.backend)
-            self._scene_id = key
-        return self._scene
-
-    def trajectory(self, campaign: str, block: str, kind: str) -> Trajectory:
-        key = (campaign, block, kind)
-        if key not in self._trajectories:
-            self._trajectories[key] = run_trajectory(self.cfg, self.layout, campaign, block, kind)
-        return self._trajectories[key]
-
-    def render_frame(
-        self, campaign: str, block: str, kind: str, sensor: str, frame_index: int, start_s: float
-    ) -> ScanPoints:
-        """One frame of ``sensor`` in a run, starting ``start_s`` after the run start."""
-        mount = self._sensors[sensor]
-        model = sensor_model(mount.model)
-        rng = rng_for(self.cfg.seed, "noise", campaign, block, kind, sensor, int(frame_index))
-        return render_scan(
-            self.scene(campaign, block, kind),
-            model,
-            model.pattern(int(frame_index)),
-            sensor_mount(mount),
-            self.trajectory(campaign, block, kind),
-            float(start_s),
-            rng,
-        )
-
-    def render(self, job: FrameJob) -> ChunkStats:
-        """Render and write a chunk; returns what was written and the CPU time spent."""
-        if self.root is None:
-            raise ConfigError("this renderer has no output folder")
-        t0 = time.process_time()
-        self.scene(job.campaign, job.block, job.kind)
-        self.trajectory(job.campaign, job.block, job.kind)
-        stats = ChunkStats(scans=len(job.frame_index), world_cpu_s=time.process_time() - t0)
-        for index, start, stamp in zip(job.frame_index, job.start_s, job.timestamp_ns, strict=True):
-            t0 = time.process_time()
-            scan = self.render_frame(job.campaign, job.block, job.kind, job.sensor, index, start)
-            t1 = time.process_time()
-            output.write_scan_file(
-                self.cfg, self.root, job.site, job.folder, job.sensor, stamp, scan.points
-            )
-            stats.points += len(scan)
-            stats.render_cpu_s += t1 - t0
-            stats.write_cpu_s += time.process_time() - t1
-        return stats
 
 
 _WORKER: FrameRenderer | None = None
@@ -276,13 +166,11 @@ def _prepare_output(cfg: SimConfig, root: Path) -> None:
     entries = list(root.iterdir())
     if not entries:
         return
-    world = root / output.WORLD_FILE
+    world = root / WORLD_FILE
     ours = False
     if world.is_file():
         try:
-            ours = (
-                json.loads(world.read_text(encoding="utf-8")).get("format") == output.WORLD_FORMAT
-            )
+            ours = json.loads(world.read_text(encoding="utf-8")).get("format") == WORLD_FORMAT
         except (OSError, ValueError):
             ours = False
     if not ours:
@@ -290,7 +178,7 @@ def _prepare_output(cfg: SimConfig, root: Path) -> None:
     for name in ("vmd", "blt"):
         if (root / name).is_dir():
             shutil.rmtree(root / name)
-    for name in (output.WORLD_FILE, "campaigns.yaml", "calibration.yaml", "preview.png"):
+    for name in (WORLD_FILE, "campaigns.yaml", "calibration.yaml", "preview.png"):
         (root / name).unlink(missing_ok=True)
 
 
@@ -350,14 +238,12 @@ def simulate(
         for f in p.frames
     }
     # written first, so that an interrupted simulation can be rerun into ``out``
-    files: dict[str, Path] = {
-        "world": output.write_world_json(cfg, root, layout, plans, frame, counts)
-    }
+    files: dict[str, Path] = {"world": write_world_json(cfg, root, layout, plans, frame, counts)}
     t0 = time.perf_counter()
     for plan in plans:
-        output.write_run_gps(cfg, root, plan, frame)
-    files["campaigns"] = output.write_campaign_table(cfg, root, plans)
-    files["calibration"] = output.write_extrinsics(cfg, root)
+        write_run_gps(cfg, root, plan, frame)
+    files["campaigns"] = write_campaign_table(cfg, root, plans)
+    files["calibration"] = write_extrinsics(cfg, root)
     timings["gps_s"] = time.perf_counter() - t0
 
     jobs = frame_jobs(plans)
@@ -373,12 +259,10 @@ def simulate(
     timings["write_cpu_s"] = stats.write_cpu_s
 
     if preview:
-        from vinelpr.sim.preview import write_preview
-
         t0 = time.perf_counter()
         files["preview"] = write_preview(cfg, root, layout, plans)
         timings["preview_s"] = time.perf_counter() - t0
-    base = output.layout_root(cfg, root)
+    base = layout_root(cfg, root)
     runs = tuple(dict.fromkeys(base / p.site / p.folder for p in plans))
     return SimResult(
         root=root,

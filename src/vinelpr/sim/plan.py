@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vinelpr.datasets.tempo_vine import run_name
 from vinelpr.errors import ConfigError
 from vinelpr.sim.blt import session_name
 from vinelpr.sim.config import CampaignConfig, SensorConfig, SimConfig
@@ -145,8 +146,6 @@ def _runs_of(cfg: SimConfig, layout: Layout, campaign: CampaignConfig) -> list[t
 
 def plan_runs(cfg: SimConfig, layout: Layout) -> list[RunPlan]:
     """Every run of every campaign, with its trajectory, GPS and kept frames."""
-    from vinelpr.datasets.tempo_vine import run_name
-
     plans = []
     for campaign in cfg.campaigns:
         for index, (block, kind) in enumerate(_runs_of(cfg, layout, campaign)):

@@ -9,7 +9,9 @@ import numpy as np
 from vinelpr.sim.config import SimConfig
 from vinelpr.sim.layout import Layout
 from vinelpr.sim.plan import RunPlan, sensor_mount
+from vinelpr.sim.renderer import FrameRenderer
 from vinelpr.sim.trajectory import pose_matrices
+from vinelpr.utils import atomic_path
 
 __all__ = ["PREVIEW_FILE", "scan_in_site_frame", "write_preview"]
 
@@ -43,9 +45,6 @@ def write_preview(cfg: SimConfig, root: Path, layout: Layout, plans: list[RunPla
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Polygon
-
-    from vinelpr.sim.pipeline import FrameRenderer
-    from vinelpr.utils import atomic_path
 
     fig, ax = plt.subplots(figsize=(10, 10), dpi=110)
     for block in layout.blocks().values():

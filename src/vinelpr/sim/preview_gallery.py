@@ -19,10 +19,12 @@ import numpy as np
 from vinelpr.sim.config import SimConfig
 from vinelpr.sim.plan import FRAME_PERIOD_S, sensor_mount
 from vinelpr.sim.presets import get_preset, with_selection
+from vinelpr.sim.renderer import FrameRenderer
 from vinelpr.sim.scan import ScanPoints, material_names, render_scan
 from vinelpr.sim.seeding import rng_for
 from vinelpr.sim.sensors import sensor_model
 from vinelpr.sim.trajectory import BASE_HEIGHT_M
+from vinelpr.utils import atomic_path
 
 __all__ = [
     "GALLERY_SENSORS",
@@ -79,8 +81,6 @@ def _gallery_config(preset: str, seed: int) -> SimConfig:
 
 def gallery_scans(preset: str = "tempo-vine", seed: int = 0) -> list[GalleryScan]:
     """One frame of each sensor at each gallery stage, all from one pose inside a row."""
-    from vinelpr.sim.pipeline import FrameRenderer
-
     cfg = _gallery_config(preset, seed)
     renderer = FrameRenderer(cfg)
     last = list(GALLERY_STAGES)[-1]
@@ -125,8 +125,6 @@ def _draw(item: GalleryScan, path: Path, dpi: int) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
-
-    from vinelpr.utils import atomic_path
 
     xyz = item.base_points
     cls = _classes(item.scan)

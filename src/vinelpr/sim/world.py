@@ -17,8 +17,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vinelpr.sim import foliage
 from vinelpr.sim.config import CampaignConfig, SimConfig
+from vinelpr.sim.foliage import (
+    LeafSet,
+    bunch_centres,
+    grass_surface,
+    pergola_canopy,
+    tree_crowns,
+    trellis_canopy,
+)
 from vinelpr.sim.layout import Layout, RowBlock
 from vinelpr.sim.meshing import (
     Mesh,
@@ -110,7 +117,7 @@ class World:
     phenology: Phenology
     solid: tuple[Surface, ...]
     porous: tuple[Surface, ...]
-    canopy_leaves: foliage.LeafSet
+    canopy_leaves: LeafSet
 
     def face_count(self) -> dict[str, int]:
         """Number of triangles per material name (solid and porous together)."""
@@ -242,7 +249,7 @@ def _landmarks(layout: Layout, rng: np.random.Generator) -> tuple[list[Surface],
         top = base + np.stack([rng.normal(0, 0.2, tx.size), rng.normal(0, 0.2, tx.size),
                                lm.tree_trunk_height + lm.tree_crown_radii[:, 2]], 1)  # fmt: skip
         solid.append(Surface.make("tree_trunk", cylinders(base, top, lm.tree_trunk_radius, 10)))
-        crowns = foliage.tree_crowns(lm, g, rng)
+        crowns = tree_crowns(lm, g, rng)
         refl = np.clip(0.4 * rng.uniform(0.8, 1.2, crowns.n_faces), 0.02, 0.95)
         solid.append(Surface.make("tree_leaf", crowns, refl))
     if lm.fence_xy.shape[0] >= 2:
@@ -289,7 +296,7 @@ def build_world(cfg: SimConfig, layout: Layout, campaign: CampaignConfig) -> Wor
         s, p = _wires(block, layout)
         solid += s
         porous += p
-    leaves = foliage.trellis_canopy(
+    leaves = trellis_canopy(
         layout.trellis,
         ground,
         phen,
@@ -299,7 +306,7 @@ def build_world(cfg: SimConfig, layout: Layout, campaign: CampaignConfig) -> Wor
     )
     solid.append(Surface.make("leaf", leaves.mesh, leaves.reflectivity))
     if layout.pergola is not None:
-        overhead = foliage.pergola_canopy(
+        overhead = pergola_canopy(
             layout.pergola,
             ground,
             phen,
@@ -309,10 +316,10 @@ def build_world(cfg: SimConfig, layout: Layout, campaign: CampaignConfig) -> Wor
         )
         solid.append(Surface.make("leaf", overhead.mesh, overhead.reflectivity))
     if phen.bunch_scale > 0:
-        centres, sizes = foliage.bunch_centres(blocks, ground, rng_for(seed, "layout", "bunches"))
+        centres, sizes = bunch_centres(blocks, ground, rng_for(seed, "layout", "bunches"))
         radii = 0.001 + phen.bunch_scale * sizes[:, None] * np.array([0.045, 0.045, 0.08])
         solid.append(Surface.make("bunch", ellipsoids(centres, radii, subdivisions=0)))
-    grass_mesh, grass_prob = foliage.grass_surface(
+    grass_mesh, grass_prob = grass_surface(
         ground,
         blocks,
         phen,
