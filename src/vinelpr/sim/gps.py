@@ -18,7 +18,7 @@ from vinelpr.sim.config import GpsConfig
 from vinelpr.sim.noise import ou_noise
 from vinelpr.sim.trajectory import Trajectory, pose_matrices
 
-__all__ = ["RTK_FIXED", "RTK_FLOAT", "GpsTrack", "SiteFrame", "simulate_gps"]
+__all__ = ["RTK_FIXED", "RTK_FLOAT", "SimulatedGps", "SiteFrame", "simulate_gps"]
 
 RTK_FIXED = 4
 RTK_FLOAT = 5
@@ -54,8 +54,9 @@ class SiteFrame:
 
 
 @dataclass(frozen=True)
-class GpsTrack:
-    """The receiver's output in the site frame, with the truth for checking."""
+class SimulatedGps:
+    """The simulated receiver's output in the site frame, with the truth for checking
+    (what a dataset reader gives is :class:`vinelpr.datasets.gps.GpsTrack`)."""
 
     time: np.ndarray  # (K,) s from the run start
     measured: np.ndarray  # (K, 3) site frame (z: height of the antenna above the datum)
@@ -84,7 +85,7 @@ def _float_mask(time: np.ndarray, cfg: GpsConfig, rng: np.random.Generator) -> n
     return mask
 
 
-def simulate_gps(traj: Trajectory, cfg: GpsConfig, rng: np.random.Generator) -> GpsTrack:
+def simulate_gps(traj: Trajectory, cfg: GpsConfig, rng: np.random.Generator) -> SimulatedGps:
     """GPS fixes along ``traj`` with RTK fixed noise and float segments."""
     time = np.arange(0.0, traj.duration + 1e-9, 1.0 / cfg.rate_hz)
     xyz, rpy = traj.pose(time)
@@ -97,4 +98,6 @@ def simulate_gps(traj: Trajectory, cfg: GpsConfig, rng: np.random.Generator) -> 
     error = white + np.where(is_float[:, None], wander, 0.0)
     status = np.where(is_float, RTK_FLOAT, RTK_FIXED).astype(np.int64)
     sigma = np.where(is_float, cfg.float_sigma_m, cfg.sigma_fixed_m)
-    return GpsTrack(time=time, measured=truth + error, truth=truth, status=status, sigma_h=sigma)
+    return SimulatedGps(
+        time=time, measured=truth + error, truth=truth, status=status, sigma_h=sigma
+    )

@@ -16,7 +16,7 @@ from vinelpr.datasets.tempo_vine import run_name
 from vinelpr.errors import ConfigError
 from vinelpr.sim.blt import session_name
 from vinelpr.sim.config import CampaignConfig, SensorConfig, SimConfig
-from vinelpr.sim.gps import GpsTrack, simulate_gps
+from vinelpr.sim.gps import SimulatedGps, simulate_gps
 from vinelpr.sim.layout import Layout
 from vinelpr.sim.seeding import rng_for
 from vinelpr.sim.trajectory import Trajectory, build_trajectory
@@ -54,7 +54,7 @@ class RunPlan:
     folder: str  # run folder (run1_05_v) or BLT session (2022-03-23-08-15-00)
     start_ns: int
     trajectory: Trajectory
-    gps: GpsTrack
+    gps: SimulatedGps
     frames: tuple[SensorFrames, ...]
 
     @property
@@ -111,7 +111,7 @@ def _every_metre(xy: np.ndarray, spacing: float, limit: int | None) -> np.ndarra
 
 
 def _keep_frames(
-    cfg: SimConfig, traj: Trajectory, gps: GpsTrack, start_ns: int
+    cfg: SimConfig, traj: Trajectory, gps: SimulatedGps, start_ns: int
 ) -> tuple[SensorFrames, ...]:
     """Frames ``scan_spacing_m`` apart by GPS; other sensors take their nearest frame."""
     period = FRAME_PERIOD_S
