@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fixture_dataset import make_fixture_dataset
 from vinelpr.datasets import LoadReport, Manifest, describe_dataset, format_summary, summarize
-from vinelpr.datasets.fixture import make_fixture_dataset
 
 S = 1_000_000_000
 

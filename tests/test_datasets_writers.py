@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fixture_dataset import ORIGIN_LATLON, fixture_extrinsics, make_fixture_dataset
 from vinelpr.datasets import load_dataset, read_campaigns_yaml, read_gps_csv, tempo_vine
-from vinelpr.datasets.fixture import ORIGIN_LATLON, fixture_extrinsics, make_fixture_dataset
 from vinelpr.errors import CalibrationError, DatasetError, GpsError
 from vinelpr.io import latlon_to_utm, read_cloud
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import torch
 from click.testing import CliRunner
 
+from fixture_dataset import make_fixture_dataset
 from vinelpr.cli import main
-from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.models import read_checkpoint
 
 CONFIG = Path(__file__).parents[1] / "configs" / "minkunext_vine_demo.yaml"

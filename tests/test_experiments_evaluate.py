@@ -13,8 +13,8 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from fixture_dataset import make_fixture_dataset
 from vinelpr.cli import main
-from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.experiments.evaluate import describe_cached, load_run, load_scans
 
 TINY_MODEL = (

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from fixture_dataset import make_fixture_dataset
 from vinelpr.cli import main
 from vinelpr.config import FusionConfig
 from vinelpr.datasets import load_dataset, read_calibration_yaml
-from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.errors import CalibrationError, DatasetError
 from vinelpr.fusion import fuse_livox_velodyne
 from vinelpr.fusion.dataset import fuse_dataset, relative_extrinsic

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from fixture_dataset import make_fixture_dataset
 from hostile_files import Member, bomb_member, npy_header, zip_bytes
 from vinelpr.cli import main
 from vinelpr.config import load_config
 from vinelpr.datasets import load_dataset
-from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.datasets.report import SCAN_IS_FOLDER
 from vinelpr.datasets.tempo_vine import write_gps_csv
 from vinelpr.errors import CloudFormatError, ConfigError, GpsError, VinelprError

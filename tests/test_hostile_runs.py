@@ -23,10 +23,10 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from fixture_dataset import make_fixture_dataset
 from hostile_files import Member, bomb_member, dead_pid, live_process, write_lock, zip_bytes
 from vinelpr.checksum import checksum_path, sha256_bytes, verify_checksum
 from vinelpr.cli import main
-from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.errors import BundleError, ChecksumError, NonFiniteError
 from vinelpr.fusion.dataset import fuse_dataset
 from vinelpr.localize import Localizer, read_bundle, write_bundle

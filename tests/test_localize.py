@@ -13,8 +13,8 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from fixture_dataset import make_fixture_dataset
 from vinelpr.cli import main
-from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.errors import BundleError
 from vinelpr.experiments.evaluate import evaluate_run, evaluation_pairs, load_run, load_scans
 from vinelpr.fusion.dataset import fuse_dataset

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vinelpr.datasets.fixture import make_fixture_dataset
+from fixture_dataset import make_fixture_dataset
 from vinelpr.errors import DatasetError
 from vinelpr.localize import (
     StageLatency,

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from campaign_manifests import campaign_manifest
+from synthetic_descriptors import place_descriptors
 from vinelpr.datasets import Manifest
 from vinelpr.rerank import (
     CandidatePairs,
@@ -22,7 +23,6 @@ from vinelpr.rerank import (
 from vinelpr.rerank.queries import head_queries
 from vinelpr.retrieval import DescriptorSet, RetrievalError, rerank_search
 from vinelpr.retrieval.index import SearchResult
-from vinelpr.retrieval.synthetic import place_descriptors
 
 
 def hand_pairs() -> CandidatePairs:

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from campaign_manifests import campaign_manifest
+from synthetic_descriptors import place_descriptors
 from vinelpr.datasets import Manifest
 from vinelpr.datasets.splits import tempo_vine_test_pairs, tempo_vine_train
 from vinelpr.rerank import (
@@ -19,7 +20,6 @@ from vinelpr.rerank import (
     train_rerank_head,
 )
 from vinelpr.retrieval import DescriptorSet, RetrievalError, evaluate_protocol, scan_keys
-from vinelpr.retrieval.synthetic import place_descriptors
 
 FAST = RerankTrainConfig(steps=400, batch_size=256, eval_every=50, progress=False)
 

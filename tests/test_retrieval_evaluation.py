@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from synthetic_descriptors import place_descriptors
 from vinelpr.datasets import Manifest
 from vinelpr.datasets.splits import tempo_vine_test_pairs
 from vinelpr.rerank import RerankHead
@@ -25,7 +26,6 @@ from vinelpr.retrieval import (
     save_evaluation,
     scan_keys,
 )
-from vinelpr.retrieval.synthetic import place_descriptors
 
 EASTING, NORTHING = 400_000.0, 5_000_000.0
 

@@ -1,4 +1,4 @@
-"""Synthetic place descriptors for tests, demos and benchmarks (no model needed).
+"""Synthetic place descriptors for the tests (no model needed; imported by name).
 
 A descriptor is a fixed random Fourier-feature map of the 2-D position, L2-normalised,
 plus per-scan noise: scans of nearby places have nearby descriptors, the more so the

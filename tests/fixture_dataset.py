@@ -1,4 +1,4 @@
-"""A small, deterministic TEMPO-VINE-layout dataset for tests and demos.
+"""A small, deterministic TEMPO-VINE-layout dataset for the tests (imported by name).
 
 The fixture is not a simulator: the world is a few hundred random points per
 structure (ground, posts, trunks, per-campaign canopy, a shed), and every scan
