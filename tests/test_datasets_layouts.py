@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fixture_dataset import fixture_extrinsics, make_fixture_dataset
 from vinelpr.datasets import format_summary, load_dataset, summarize
 from vinelpr.datasets.calibration import write_calibration_yaml
-from vinelpr.datasets.fixture import fixture_extrinsics, make_fixture_dataset
 from vinelpr.datasets.layouts import (
     LAYOUT_NAMES,
     LAYOUTS,

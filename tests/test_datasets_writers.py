@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fixture_dataset import ORIGIN_LATLON, fixture_extrinsics, make_fixture_dataset
 from vinelpr.datasets import (
     load_dataset,
     read_calibration_yaml,
@@ -15,7 +16,6 @@ from vinelpr.datasets import (
     write_calibration_yaml,
     write_campaigns_yaml,
 )
-from vinelpr.datasets.fixture import ORIGIN_LATLON, fixture_extrinsics, make_fixture_dataset
 from vinelpr.datasets.layouts import get_layout
 from vinelpr.datasets.layouts.tempo_vine import write_gps_csv
 from vinelpr.errors import CalibrationError, DatasetError, GpsError

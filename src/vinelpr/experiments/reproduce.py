@@ -1,4 +1,7 @@
-"""``vinelpr reproduce``: run experiments of ``configs/experiments/`` and write their report.
+"""``vinelpr reproduce``: run experiments of an experiments folder and write their report.
+
+The folder is :func:`vinelpr.experiments.spec.experiments_folder`: ``--experiments DIR``,
+else ``configs/experiments`` in the working directory, else the packaged copy.
 
 Everything is resumable: trained models are found again by configuration hash (an
 unfinished one resumes from its last epoch), heads and evaluations by the hash of
@@ -19,7 +22,7 @@ from pathlib import Path
 
 from vinelpr.experiments.catalog import ExperimentResult, run_experiment
 from vinelpr.experiments.report import write_report
-from vinelpr.experiments.spec import ExperimentSpec, load_common, load_experiment
+from vinelpr.experiments.spec import SUITE, ExperimentSpec, load_common, load_experiment
 from vinelpr.experiments.workspace import Workspace
 
 __all__ = ["ReproduceResult", "reproduce", "shown_path"]
@@ -170,7 +173,7 @@ def reproduce(
     common.scale(scale)  # an unknown scale fails before any work
     specs: list[ExperimentSpec] = (
         [load_experiment(name, spec.folder) for name in spec.include]
-        if spec.kind == "suite"
+        if spec.kind == SUITE
         else [spec]
     )
     out = Path(out) if out is not None else Path("runs") / f"reproduce-{spec.name}-{scale}"

@@ -17,6 +17,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from vinelpr.sim.sensors import SENSOR_MODELS
+
 __all__ = [
     "SENSOR_MODELS",
     "BlockConfig",
@@ -31,8 +33,9 @@ __all__ = [
     "VariationConfig",
 ]
 
-#: Sensor model names understood by :mod:`vinelpr.sim.sensors`.
-SENSOR_MODELS: tuple[str, ...] = ("vlp16", "mid360", "os1_16")
+#: A name of :data:`vinelpr.sim.sensors.SENSOR_MODELS` (re-exported here); an unknown
+#: one fails validation with the list of names.
+SensorModelName = Literal[SENSOR_MODELS]  # type: ignore[valid-type]
 
 RunKind = Literal["run1", "run2", "run3", "loop"]
 
@@ -128,7 +131,7 @@ class SensorConfig(_Model):
         pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$",
         description="sensor name used in the output layout: livox, velodyne, ouster",
     )
-    model: Literal["vlp16", "mid360", "os1_16"]
+    model: SensorModelName
     xyz_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
     rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     frame_phase_s: float = Field(0.0, ge=0.0, lt=0.1, description="start of frames after 0.1 s")
@@ -208,7 +211,7 @@ class SimConfig(_Model):
     """Everything that determines a simulated dataset (with the seed)."""
 
     name: str = "custom"
-    layout: Literal["tempo-vine", "blt"] = "tempo-vine"
+    layout: Literal["tempo_vine", "blt"] = "tempo_vine"
     scan_format: Literal["npz", "csv"] = Field(
         "npz", description="compact .npz scans, or the export layouts' CSV text"
     )
@@ -259,7 +262,7 @@ class SimConfig(_Model):
         for campaign in self.campaigns:
             if self.layout == "blt" and set(campaign.runs) != {"loop"}:
                 raise ValueError(f"campaign {campaign.id}: the BLT layout only has 'loop' runs")
-            if self.layout == "tempo-vine" and "loop" in campaign.runs:
+            if self.layout == "tempo_vine" and "loop" in campaign.runs:
                 raise ValueError(f"campaign {campaign.id}: 'loop' runs need layout 'blt'")
         if self.pergola is not None and t.pergola_rows > self.pergola.n_rows - 1:
             raise ValueError("trajectory.pergola_rows exceeds the pergola's corridors")

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from vinelpr.datasets.layouts.blt import session_name
+from vinelpr.datasets.layouts.tempo_vine import run_name
 from vinelpr.errors import ConfigError
 from vinelpr.sim.config import CampaignConfig, SensorConfig, SimConfig
-from vinelpr.sim.gps import GpsTrack, simulate_gps
+from vinelpr.sim.gps import SimulatedGps, simulate_gps
 from vinelpr.sim.layout import Layout
 from vinelpr.sim.seeding import rng_for
 from vinelpr.sim.trajectory import Trajectory, build_trajectory
@@ -53,7 +54,7 @@ class RunPlan:
     folder: str  # run folder (run1_05_v) or BLT session (2022-03-23-08-15-00)
     start_ns: int
     trajectory: Trajectory
-    gps: GpsTrack
+    gps: SimulatedGps
     frames: tuple[SensorFrames, ...]
 
     @property
@@ -110,7 +111,7 @@ def _every_metre(xy: np.ndarray, spacing: float, limit: int | None) -> np.ndarra
 
 
 def _keep_frames(
-    cfg: SimConfig, traj: Trajectory, gps: GpsTrack, start_ns: int
+    cfg: SimConfig, traj: Trajectory, gps: SimulatedGps, start_ns: int
 ) -> tuple[SensorFrames, ...]:
     """Frames ``scan_spacing_m`` apart by GPS; other sensors take their nearest frame."""
     period = FRAME_PERIOD_S
@@ -135,7 +136,7 @@ def _keep_frames(
 def _runs_of(cfg: SimConfig, layout: Layout, campaign: CampaignConfig) -> list[tuple[str, str]]:
     """(block, kind) pairs of a campaign, vineyard first."""
     pairs = [("vineyard", kind) for kind in campaign.runs]
-    if cfg.layout == "tempo-vine" and layout.pergola is not None:
+    if cfg.layout == "tempo_vine" and layout.pergola is not None:
         corridors = layout.pergola.corridor_x.size
         for kind in campaign.runs:
             if kind != "run3" or corridors >= cfg.trajectory.run3_rows:
@@ -145,8 +146,6 @@ def _runs_of(cfg: SimConfig, layout: Layout, campaign: CampaignConfig) -> list[t
 
 def plan_runs(cfg: SimConfig, layout: Layout) -> list[RunPlan]:
     """Every run of every campaign, with its trajectory, GPS and kept frames."""
-    from vinelpr.datasets.layouts.tempo_vine import run_name
-
     plans = []
     for campaign in cfg.campaigns:
         for index, (block, kind) in enumerate(_runs_of(cfg, layout, campaign)):

@@ -162,7 +162,7 @@ def with_selection(
     if campaigns is not None:
         wanted = [f"{int(c):02d}" if str(c).isdigit() else str(c) for c in campaigns]
         known = {c.id: c for c in cfg.campaigns}
-        if cfg.layout == "tempo-vine":  # any campaign of the default table may be picked
+        if cfg.layout == "tempo_vine":  # any campaign of the default table may be picked
             known = {**{c.id: c for c in default_campaigns()}, **known}
         missing = [c for c in wanted if c not in known]
         if missing:
