@@ -233,6 +233,11 @@ class SimConfig(_Model):
     gps: GpsConfig = GpsConfig()
     campaigns: tuple[CampaignConfig, ...]
 
+    @field_validator("layout", mode="before")
+    @classmethod
+    def _registry_spelling(cls, value: object) -> object:
+        return "tempo_vine" if value == "tempo-vine" else value  # world.json files of 0.1
+
     @model_validator(mode="after")
     def _consistent(self) -> SimConfig:
         names = [s.name for s in self.sensors]
