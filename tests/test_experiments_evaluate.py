@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from vinelpr.cli import main
 from vinelpr.datasets.fixture import make_fixture_dataset
-from vinelpr.experiments.evaluate import describe_cached, load_run, load_scans
+from vinelpr.training.runs import describe_cached, load_run, load_scans
 
 TINY_MODEL = (
     "model.options={stem_channels: 8, encoder_channels: [8, 16, 16, 32], "
@@ -112,7 +112,7 @@ def test_a_described_subset_is_assembled_from_the_cache(
     def no_forward(*_args: object, **_kwargs: object) -> np.ndarray:
         raise AssertionError("the subset should come from the cache")
 
-    monkeypatch.setattr("vinelpr.models.describe_manifest", no_forward)
+    monkeypatch.setattr("vinelpr.training.runs.describe_manifest", no_forward)
     np.testing.assert_array_equal(describe_cached(loaded, manifest.select(rows)), whole[rows])
     # another checkpoint (here: the same file, modified later) never reuses them
     stat = loaded.checkpoint.stat()
@@ -129,7 +129,7 @@ def test_a_single_run_selection_mines_its_head_on_every_stage(
 ) -> None:
     import dataclasses
 
-    from vinelpr.experiments import evaluate as evaluation
+    from vinelpr.training import runs
 
     data = make_fixture_dataset(
         tmp_path / "data",
@@ -143,18 +143,18 @@ def test_a_single_run_selection_mines_its_head_on_every_stage(
     )
     config = loaded.config.model_copy(update={"selection": selection})
     narrowed = dataclasses.replace(loaded, config=config)
-    monkeypatch.setattr(evaluation, "load_run", lambda *_args, **_kwargs: narrowed)
+    monkeypatch.setattr(runs, "load_run", lambda *_args, **_kwargs: narrowed)
     manifest = load_scans(config, data)
-    assert len(evaluation.training_scans(config, manifest).unique("campaign")) == 1
+    assert len(runs.training_scans(config, manifest).unique("campaign")) == 1
     said: list[str] = []
-    head = evaluation.train_run_rerank_head(
+    head = runs.train_run_rerank_head(
         trained_run, data_root=data, steps=5, out=tmp_path / "head.pt", echo=said.append
     )
     report = json.loads(head.with_suffix(".json").read_text())
     assert any("mining on the training runs of every stage" in line for line in said)
     # each campaign holds one training run, so the other campaign joins the database
     assert report["across_campaigns"] is True
-    wider = evaluation.training_scans(config, manifest, every_stage=True)
+    wider = runs.training_scans(config, manifest, every_stage=True)
     queries = report["class_balance"]["queries"] + (report["validation_balance"] or {}).get(
         "queries", 0
     )

@@ -322,8 +322,8 @@ class _NanModel(torch.nn.Module):
 
 
 def test_non_finite_descriptors_are_errors(setup: dict[str, Path]) -> None:
-    from vinelpr.experiments.evaluate import load_run, load_scans
     from vinelpr.models import describe_manifest
+    from vinelpr.training.runs import load_run, load_scans
 
     loaded = load_run(setup["run"])
     loaded.describer.model = _NanModel(loaded.describer.model)

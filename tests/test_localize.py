@@ -16,12 +16,13 @@ from click.testing import CliRunner
 from vinelpr.cli import main
 from vinelpr.datasets.fixture import make_fixture_dataset
 from vinelpr.errors import BundleError
-from vinelpr.experiments.evaluate import evaluate_run, evaluation_pairs, load_run, load_scans
+from vinelpr.experiments.evaluate import evaluate_run, evaluation_pairs
 from vinelpr.fusion.dataset import fuse_dataset
 from vinelpr.io import read_cloud, write_cloud
 from vinelpr.localize import Localizer, build_map, extend_map, read_bundle
 from vinelpr.models import describe_manifest
 from vinelpr.rerank import load_head
+from vinelpr.training.runs import load_run, load_scans
 
 CONFIG = Path(__file__).parents[1] / "configs" / "minkunext_vine_demo.yaml"
 TINY_MODEL = (

@@ -620,7 +620,7 @@ def rerank_train(
     Each query searches the other runs of its campaign; training stops early on the
     scans of the backbone's validation zones, which also choose how the head's score
     blends with the retrieval distance."""
-    from vinelpr.experiments.evaluate import train_run_rerank_head
+    from vinelpr.training.runs import train_run_rerank_head
 
     train_run_rerank_head(
         run,

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vinelpr.experiments.catalog import inputs_label
-from vinelpr.experiments.evaluate import head_stem
 from vinelpr.experiments.reproduce import ReproduceResult, reproduce, shown_path
 from vinelpr.experiments.workspace import Workspace
+from vinelpr.training.runs import head_stem
 from vinelpr.utils import atomic_write_text
 
 __all__ = ["DEMO_SENSORS", "DemoResult", "demo_table", "link_readable_names", "run_demo"]

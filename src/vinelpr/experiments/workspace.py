@@ -273,7 +273,7 @@ class Workspace:
 
     def head(self, run_dir: Path, inputs: Sequence[str]) -> Path:
         """The re-ranking head with ``inputs`` of a trained run: reused or trained."""
-        from vinelpr.experiments.evaluate import head_stem, train_run_rerank_head
+        from vinelpr.training.runs import head_stem, train_run_rerank_head
 
         settings = self.scale.rerank
         target = run_dir / f"{head_stem(inputs)}-{_digest(settings.model_dump())}.pt"
@@ -317,10 +317,11 @@ class Workspace:
         ``map_transfer`` = (database stage, query stage) for the "old map" case;
         otherwise the protocol's pairs restricted to ``stages``.
         """
-        from vinelpr.experiments.evaluate import describe_cached, load_run, protocol_pairs
+        from vinelpr.experiments.evaluate import protocol_pairs
         from vinelpr.rerank import load_head
         from vinelpr.retrieval import evaluate_protocol, save_evaluation
         from vinelpr.retrieval.report import manifest_zone
+        from vinelpr.training.runs import describe_cached, load_run
 
         self.dataset_root(dataset, need_fused=sensor == "fused")
         checkpoint = run_dir / "best.pt" if (run_dir / "best.pt").is_file() else run_dir / "last.pt"
@@ -352,7 +353,7 @@ class Workspace:
         return EvalRecord.from_folder(label, folder)
 
     def _scans(self, loaded: Any, sensor: str) -> Any:
-        from vinelpr.experiments.evaluate import load_scans
+        from vinelpr.training.runs import load_scans
 
         key = (str(loaded.config.data.root), sensor, loaded.config.data.resample_distance)
         if key not in self._manifests:

@@ -151,7 +151,7 @@ def build_map(
     before any scan is described; it and the run folder (its descriptor cache) are
     locked meanwhile (``force`` breaks stale locks).
     """
-    from vinelpr.experiments.evaluate import load_run
+    from vinelpr.training.runs import load_run
 
     if out is not None:
         check_writable(out, "map bundle")
@@ -180,8 +180,8 @@ def _build(
     device: str,
     echo: Echo | None,
 ) -> MapBundle:
-    from vinelpr.experiments.evaluate import describe_cached, load_scans
     from vinelpr.rerank import load_head
+    from vinelpr.training.runs import describe_cached, load_scans
 
     config = loaded.config
     root = Path(data_root) if data_root is not None else config.data.root  # type: ignore[attr-defined]
@@ -262,9 +262,9 @@ def _extend(
     device: str,
     echo: Echo | None,
 ) -> MapBundle:
-    from vinelpr.experiments.evaluate import load_scans
     from vinelpr.models import DescriptorSpec, ModelDescriber, describe_manifest
     from vinelpr.preprocess.backbone import ModelInputConfig
+    from vinelpr.training.runs import load_scans
 
     bundle = read_bundle(bundle_path)
     root = Path(data_root)

@@ -5,6 +5,9 @@
 - :class:`PairBatchSampler` (anchor + positive pairs, batch expansion),
   :class:`PairMasks`, :class:`Augmenter`;
 - :func:`compute_gradients`: single pass or multistage backpropagation, distributed;
+- :mod:`~vinelpr.training.runs`: a trained run as a service (load it, read its scans,
+  describe them with a cache, train its re-ranking head); imported on its own, not
+  by this package, so ``import vinelpr.training`` stays as light as it was;
 - :class:`Trainer` and :func:`run_training` (checkpoints, resume, metrics)::
 
       from vinelpr.config import load_config
