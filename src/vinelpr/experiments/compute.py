@@ -13,10 +13,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from vinelpr.config import load_config
+from vinelpr.datasets import load_dataset
 from vinelpr.experiments.paper import PAPER_HEADS
 from vinelpr.experiments.tables import ValueTable
-from vinelpr.utils import best_of_ms
+from vinelpr.io import read_cloud
+from vinelpr.models import ScanContext, collate_inputs, count_macs
+from vinelpr.preprocess.backbone import preprocess_cloud
+from vinelpr.rerank import RerankHead
+from vinelpr.training import TrainingRunConfig
+from vinelpr.training.runner import build_training_model, training_input_config
+from vinelpr.utils import best_of_ms, set_num_threads
 
 __all__ = [
     "backbone_costs",
@@ -29,9 +38,6 @@ __all__ = [
 
 def sample_scans(root: Path, sensor: str, count: int) -> list[np.ndarray]:
     """``count`` scans of ``sensor`` spread evenly over a dataset."""
-    from vinelpr.datasets import load_dataset
-    from vinelpr.io import read_cloud
-
     rows = load_dataset(root, warn=False).where(sensor=sensor)
     pick = np.linspace(0, len(rows) - 1, min(count, len(rows))).astype(int)
     return [read_cloud(str(rows.path[i])) for i in pick]
@@ -43,11 +49,6 @@ def measure_backbone(
     """Per-scan cost of a backbone in eval mode: the median over ``scans`` of the best of
     ``repeats`` preprocessing and batch-1 forward calls (ms), the mean GMACs and the
     mean input size (voxels or points)."""
-    import torch
-
-    from vinelpr.models import collate_inputs, count_macs
-    from vinelpr.preprocess.backbone import preprocess_cloud
-
     model.eval()
     prep, forward, macs, sizes = [], [], [], []
     for cloud in scans:
@@ -74,9 +75,6 @@ def measure_scancontext(
 ) -> tuple[dict[str, float], np.ndarray]:
     """Per-scan cost of Scan Context (preprocessing, which downsamples, then the polar
     binning) as :func:`measure_backbone` measures it, and the scans' descriptors."""
-    from vinelpr.models import ScanContext
-    from vinelpr.preprocess.backbone import preprocess_cloud
-
     scan_context = ScanContext()
     # the preprocessing has downsampled already: time the binning alone
     binning = ScanContext(scan_context.config.model_copy(update={"downsample": 0.0}))
@@ -98,12 +96,6 @@ def measure_scancontext(
 
 def backbone_costs(ws: Any, spec: Any, scans: Sequence[np.ndarray], sensor: str) -> ValueTable:
     """One row per (method, size): parameters, descriptor size, GMACs and ms per scan."""
-    from vinelpr.config import load_config
-    from vinelpr.models import ScanContext
-    from vinelpr.training import TrainingRunConfig
-    from vinelpr.training.runner import build_training_model, training_input_config
-    from vinelpr.utils import set_num_threads
-
     set_num_threads(ws.threads)
     table = ValueTable(
         "compute_backbones",
@@ -150,11 +142,6 @@ def head_costs(
 ) -> ValueTable:
     """Parameters, MACs and the time to score ``k`` candidates, per head input set; the
     paper's parameter and FLOP counts quoted beside them."""
-    import torch
-
-    from vinelpr.rerank import RerankHead
-    from vinelpr.utils import set_num_threads
-
     set_num_threads(threads)
     table = ValueTable(
         "compute_heads",

@@ -20,17 +20,24 @@ in the output folder, so a second run only re-prints.
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from vinelpr.datasets import format_summary, load_dataset, summarize
 from vinelpr.experiments.catalog import inputs_label
+from vinelpr.experiments.report import format_result_table
 from vinelpr.experiments.reproduce import ReproduceResult, reproduce, shown_path
+from vinelpr.experiments.spec import load_common, load_experiment
+from vinelpr.experiments.tables import ResultTable
 from vinelpr.experiments.workspace import Workspace
+from vinelpr.localize import build_map
+from vinelpr.training.logbook import kept_epoch
 from vinelpr.training.runs import head_stem
-from vinelpr.utils import atomic_write_text
+from vinelpr.utils import atomic_write_text, set_num_threads
 
 __all__ = ["DEMO_SENSORS", "DemoResult", "demo_table", "link_readable_names", "run_demo"]
 
@@ -67,8 +74,6 @@ class DemoResult:
 
 
 def _rerank_table(result: ReproduceResult):
-    from vinelpr.experiments.tables import ResultTable
-
     for experiment in result.results:
         for table in experiment.tables:
             if isinstance(table, ResultTable) and table.key == "final_rerank":
@@ -78,8 +83,6 @@ def _rerank_table(result: ReproduceResult):
 
 def demo_table(result: ReproduceResult) -> str:
     """The sensor x re-ranking table (R@1 / R@1%) of the demo experiment, as text."""
-    from vinelpr.experiments.report import format_result_table
-
     return format_result_table(_rerank_table(result), markdown=False)
 
 
@@ -95,10 +98,6 @@ def run_demo(
     echo: Echo = print,
 ) -> DemoResult:
     """Run the demo into ``out`` (dataset in ``out/data`` unless ``data`` is given)."""
-    from vinelpr.datasets import format_summary, load_dataset, summarize
-    from vinelpr.experiments.spec import load_common, load_experiment
-    from vinelpr.utils import set_num_threads
-
     started = time.perf_counter()
     set_num_threads(threads)
     spec = load_experiment("demo", experiments_dir)
@@ -183,10 +182,6 @@ def _copy_evaluation_tables(result: ReproduceResult, folder: Path) -> None:
 
 def _kept_epochs(ws: Workspace, runs: dict[str, Path]) -> list[str]:
     """One line per sensor: which epoch its checkpoint holds and why."""
-    import json
-
-    from vinelpr.training.logbook import kept_epoch
-
     lines = []
     for sensor, run_dir in runs.items():
         config = ws.training_config("minkunext_vine", sensor, None, "tempo_vine")
@@ -262,8 +257,6 @@ def _next_commands(
 def _write_map(run_dir: Path, head: Path, root: Path, target: Path) -> Path:
     """The map of run1 + run3 of the model in ``run_dir`` with its head (kept when newer
     than both)."""
-    from vinelpr.localize import build_map
-
     newest = max(p.stat().st_mtime for p in (run_dir / "done.json", head))
     if target.is_file() and target.stat().st_mtime >= newest:
         return target

@@ -7,6 +7,14 @@ from typing import Any
 
 import numpy as np
 
+from vinelpr.experiments.evaluate import protocol_pairs
+from vinelpr.io import read_cloud
+from vinelpr.models import ScanContext
+from vinelpr.retrieval.metrics import evaluate_ranking, one_percent_n
+from vinelpr.retrieval.results import EvaluationResult, PairEvaluation
+from vinelpr.retrieval.sets import DescriptorSet, ManifestLookup
+from vinelpr.training.runs import load_scans
+
 __all__ = ["evaluate_scancontext"]
 
 
@@ -23,14 +31,6 @@ def evaluate_scancontext(
     column-shift distance), so recall is reported up to ``max_n`` (its shortlist; raised
     per pair when Recall@1 % needs more).
     """
-    from vinelpr.experiments.evaluate import protocol_pairs
-    from vinelpr.io import read_cloud
-    from vinelpr.models import ScanContext
-    from vinelpr.retrieval.metrics import evaluate_ranking, one_percent_n
-    from vinelpr.retrieval.results import EvaluationResult, PairEvaluation
-    from vinelpr.retrieval.sets import DescriptorSet, ManifestLookup
-    from vinelpr.training.runs import load_scans
-
     manifest = load_scans(config, None, sensor)
     pairs = protocol_pairs(config, manifest, protocol, stages)
     describer = ScanContext()

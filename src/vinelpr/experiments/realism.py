@@ -21,8 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from vinelpr.datasets import load_dataset
 from vinelpr.datasets.manifest import Manifest
 from vinelpr.datasets.splits import tempo_vine_test_pairs
+from vinelpr.io import read_cloud
+from vinelpr.models import ScanContext
+from vinelpr.retrieval.metrics import evaluate_ranking, one_percent_n
+from vinelpr.utils import atomic_write_text
 
 __all__ = [
     "AliasingFigures",
@@ -85,8 +90,6 @@ class RealismReport:
 
 
 def _read(path: str) -> np.ndarray:
-    from vinelpr.io import read_cloud
-
     return read_cloud(path)
 
 
@@ -151,9 +154,6 @@ def aliasing_figures(
     The share of closer negatives is measured on at most ``max_share_queries`` evenly
     spaced queries per campaign (it compares each with the whole database).
     """
-    from vinelpr.models import ScanContext
-    from vinelpr.retrieval.metrics import evaluate_ranking, one_percent_n
-
     scan_context = ScanContext()
     out = []
     for sensor in manifest.unique("sensor").tolist():
@@ -248,9 +248,6 @@ def write_realism(
 ) -> str:
     """Measure the realism figures of the dataset at ``root`` (TEMPO-VINE layout), write
     ``<root>/realism.json`` atomically and return the tables as text."""
-    from vinelpr.datasets import load_dataset
-    from vinelpr.utils import atomic_write_text
-
     manifest = load_dataset(Path(root), warn=False)
     present = set(manifest.unique("sensor").tolist())
     chosen = None if sensors is None else [s for s in sensors if s in present]

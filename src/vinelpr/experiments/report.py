@@ -22,6 +22,8 @@ from vinelpr.experiments.catalog import ExperimentResult
 from vinelpr.experiments.tables import ResultTable, ValueTable
 from vinelpr.experiments.workspace import slug
 from vinelpr.utils import atomic_write_text
+from vinelpr.viz.heatmap import plot_heatmaps
+from vinelpr.viz.recall import plot_recall_curves
 
 __all__ = ["format_result_table", "write_report"]
 
@@ -121,9 +123,6 @@ def _csv_rows(result: ExperimentResult, base: Path) -> list[list[Any]]:
 
 def _figures(result: ExperimentResult, folder: Path) -> list[tuple[str, str]]:
     """Draw (or copy) the experiment's figures into ``folder``; (relative path, caption)."""
-    from vinelpr.viz.heatmap import plot_heatmaps
-    from vinelpr.viz.recall import plot_recall_curves
-
     name = slug(result.spec.name)
     out: list[tuple[str, str]] = []
     for key, curve_set in result.curves.items():

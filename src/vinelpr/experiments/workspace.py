@@ -16,6 +16,7 @@ reproduction picks up where it stopped.
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import re
@@ -27,8 +28,28 @@ from typing import Any
 
 import numpy as np
 
+from vinelpr.config import FusionConfig, apply_overrides, config_to_dict, load_config
+from vinelpr.datasets import Manifest, load_dataset
 from vinelpr.errors import ConfigError
+from vinelpr.experiments.evaluate import protocol_pairs
+from vinelpr.experiments.handcrafted import evaluate_scancontext
 from vinelpr.experiments.spec import CommonSpec, ScaleSpec, SimulateSpec
+from vinelpr.fusion.dataset import fuse_dataset
+from vinelpr.rerank import load_head
+from vinelpr.retrieval import evaluate_protocol, save_evaluation
+from vinelpr.retrieval.report import manifest_zone
+from vinelpr.sim import simulate
+from vinelpr.sim.config import SimConfig
+from vinelpr.sim.presets import get_preset, with_selection
+from vinelpr.training import TrainingRunConfig, run_training
+from vinelpr.training.runs import (
+    LoadedRun,
+    describe_cached,
+    head_stem,
+    load_run,
+    load_scans,
+    train_run_rerank_head,
+)
 from vinelpr.utils import atomic_write_text, file_stamp
 
 __all__ = ["EvalRecord", "Workspace", "slug"]
@@ -149,11 +170,6 @@ class Workspace:
         return root
 
     def _simulate(self, root: Path, spec: SimulateSpec) -> None:
-        from vinelpr.config import apply_overrides
-        from vinelpr.sim import simulate
-        from vinelpr.sim.config import SimConfig
-        from vinelpr.sim.presets import get_preset, with_selection
-
         config = get_preset(spec.preset, seed=self.seed)
         if spec.campaigns is not None:
             config = with_selection(config, campaigns=spec.campaigns)
@@ -170,10 +186,6 @@ class Workspace:
         self._time("simulate", start)
 
     def _ensure_fused(self, root: Path) -> None:
-        from vinelpr.config import FusionConfig
-        from vinelpr.datasets import load_dataset
-        from vinelpr.fusion.dataset import fuse_dataset
-
         sensors = set(load_dataset(root, warn=False).unique("sensor").tolist())
         if not {"livox", "velodyne"} <= sensors:
             raise ConfigError(
@@ -201,9 +213,6 @@ class Workspace:
         self, method: str, sensor: str, stages: Sequence[str] | None, dataset: str
     ) -> Any:
         """The resolved training configuration of (method, sensor, stages) on a dataset."""
-        from vinelpr.config import load_config
-        from vinelpr.training import TrainingRunConfig
-
         root = self.dataset_root(dataset, need_fused=sensor == "fused")
         stage_value = "null" if stages is None else json.dumps(list(stages))
         overrides = [
@@ -221,8 +230,6 @@ class Workspace:
 
     def model_key(self, config: Any) -> str:
         """The hash of everything in ``config`` that changes the trained model."""
-        from vinelpr.config import config_to_dict
-
         data = config_to_dict(config)
         for section, key in _NOT_HASHED:
             data.get(section, {}).pop(key, None)
@@ -232,8 +239,6 @@ class Workspace:
         self, method: str, sensor: str, stages: Sequence[str] | None = None, dataset: str = ""
     ) -> Path:
         """A trained run folder for (method, sensor, stages): reused, resumed or trained."""
-        from vinelpr.training import run_training
-
         dataset = dataset or "tempo_vine"
         config = self.training_config(method, sensor, stages, dataset)
         stage_tag = "all" if stages is None else "+".join(stages)
@@ -273,8 +278,6 @@ class Workspace:
 
     def head(self, run_dir: Path, inputs: Sequence[str]) -> Path:
         """The re-ranking head with ``inputs`` of a trained run: reused or trained."""
-        from vinelpr.training.runs import head_stem, train_run_rerank_head
-
         settings = self.scale.rerank
         target = run_dir / f"{head_stem(inputs)}-{_digest(settings.model_dump())}.pt"
         if target.is_file() and target.with_suffix(".json").is_file():
@@ -317,12 +320,6 @@ class Workspace:
         ``map_transfer`` = (database stage, query stage) for the "old map" case;
         otherwise the protocol's pairs restricted to ``stages``.
         """
-        from vinelpr.experiments.evaluate import protocol_pairs
-        from vinelpr.rerank import load_head
-        from vinelpr.retrieval import evaluate_protocol, save_evaluation
-        from vinelpr.retrieval.report import manifest_zone
-        from vinelpr.training.runs import describe_cached, load_run
-
         self.dataset_root(dataset, need_fused=sensor == "fused")
         checkpoint = run_dir / "best.pt" if (run_dir / "best.pt").is_file() else run_dir / "last.pt"
         key = {
@@ -352,9 +349,7 @@ class Workspace:
         self._time("evaluate", start)
         return EvalRecord.from_folder(label, folder)
 
-    def _scans(self, loaded: Any, sensor: str) -> Any:
-        from vinelpr.training.runs import load_scans
-
+    def _scans(self, loaded: LoadedRun, sensor: str) -> Manifest:
         key = (str(loaded.config.data.root), sensor, loaded.config.data.resample_distance)
         if key not in self._manifests:
             self._manifests[key] = load_scans(loaded.config, None, sensor)
@@ -370,9 +365,6 @@ class Workspace:
         protocol: str = "tempo_vine",
     ) -> EvalRecord:
         """Evaluate the handcrafted Scan Context baseline (cached like the others)."""
-        from vinelpr.experiments.handcrafted import evaluate_scancontext
-        from vinelpr.retrieval import save_evaluation
-
         config = self.training_config("minkunext_vine", sensor, stages, dataset)
         key = {"method": "scancontext", "root": str(config.data.root), "sensor": sensor,
                "stages": stages, "protocol": protocol}  # fmt: skip
@@ -390,8 +382,6 @@ class Workspace:
 def recall_from_per_query(csv_path: Path, n: int = 1, reranked: bool = False) -> float:
     """Mean over pairs of Recall@N recomputed from a ``per_query.csv`` (a check that the
     reported numbers come from the saved per-query results)."""
-    import csv
-
     column = "rr_first_match_rank" if reranked else "first_match_rank"
     hits: dict[str, list[bool]] = {}
     with open(csv_path, newline="", encoding="utf-8") as handle:

@@ -17,9 +17,18 @@ from typing import Any
 
 import numpy as np
 
+from vinelpr.config import FusionConfig
+from vinelpr.datasets import Manifest, read_calibration_yaml
 from vinelpr.errors import BundleError, ConfigError
+from vinelpr.fusion.dataset import STATS_FILE, relative_extrinsic
 from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle, write_bundle
 from vinelpr.locking import held, lock_file, lock_folder
+from vinelpr.models import DescriptorSpec, ModelDescriber, describe_manifest
+from vinelpr.preprocess.backbone import ModelInputConfig
+from vinelpr.rerank import load_head
+from vinelpr.retrieval import build_index
+from vinelpr.training import TrainingRunConfig
+from vinelpr.training.runs import LoadedRun, describe_cached, load_run, load_scans
 from vinelpr.utils import check_writable
 
 __all__ = ["DEFAULT_MAP_RUNS", "build_map", "distance_scale", "extend_map", "map_database"]
@@ -34,8 +43,6 @@ def distance_scale(descriptors: np.ndarray, sample: int = 2000, seed: int = 0) -
     It sets the scale of the distance-based confidence (0.5 at this distance); up to
     ``sample`` rows are used. 1.0 for maps of fewer than two scans or a zero median.
     """
-    from vinelpr.retrieval import build_index
-
     n = len(descriptors)
     if n < 2:
         return 1.0
@@ -48,7 +55,7 @@ def distance_scale(descriptors: np.ndarray, sample: int = 2000, seed: int = 0) -
     return median if np.isfinite(median) and median > 0 else 1.0
 
 
-def map_database(manifest: Any, descriptors: np.ndarray, root: Path | None) -> MapDatabase:
+def map_database(manifest: Manifest, descriptors: np.ndarray, root: Path | None) -> MapDatabase:
     """A :class:`MapDatabase` of the manifest's rows and their descriptors."""
     zones = manifest.unique("zone").tolist()
     if len(zones) > 1:
@@ -74,12 +81,12 @@ def map_database(manifest: Any, descriptors: np.ndarray, root: Path | None) -> M
 
 
 def _select(
-    manifest: Any,
+    manifest: Manifest,
     runs: Sequence[str] | None,
     campaigns: Sequence[str] | None,
     stages: Sequence[str] | None,
     sites: Sequence[str] | None,
-) -> Any:
+) -> Manifest:
     chosen = manifest
     for column, values in (
         ("run", runs),
@@ -98,16 +105,12 @@ def _select(
     return chosen
 
 
-def _fusion_settings(config: Any, root: Path) -> tuple[dict[str, Any], np.ndarray]:
+def _fusion_settings(config: TrainingRunConfig, root: Path) -> tuple[dict[str, Any], np.ndarray]:
     """Fusion config used for the dataset's ``fused`` scans and its Livox<-Velodyne extrinsic.
 
     The config recorded by ``vinelpr fuse`` in ``fusion_stats.json`` wins over the run's
     ``fusion`` section (it is what the training scans were really fused with).
     """
-    from vinelpr.config import FusionConfig
-    from vinelpr.datasets import read_calibration_yaml
-    from vinelpr.fusion.dataset import STATS_FILE, relative_extrinsic
-
     fusion = config.fusion.model_dump(mode="json")
     stats = root / STATS_FILE
     if stats.is_file():
@@ -120,9 +123,7 @@ def _fusion_settings(config: Any, root: Path) -> tuple[dict[str, Any], np.ndarra
     return fusion, relative_extrinsic(read_calibration_yaml(root))
 
 
-def _data_config(stored: dict[str, Any], root: Path, sensor: str) -> Any:
-    from vinelpr.training import TrainingRunConfig
-
+def _data_config(stored: dict[str, Any], root: Path, sensor: str) -> TrainingRunConfig:
     data = {**stored, "root": str(root)}
     return TrainingRunConfig.model_validate({"data": data, "selection": {"sensor": sensor}})
 
@@ -151,8 +152,6 @@ def build_map(
     before any scan is described; it and the run folder (its descriptor cache) are
     locked meanwhile (``force`` breaks stale locks).
     """
-    from vinelpr.training.runs import load_run
-
     if out is not None:
         check_writable(out, "map bundle")
     loaded = load_run(run_or_checkpoint, device)
@@ -167,7 +166,7 @@ def build_map(
 
 
 def _build(
-    loaded: Any,
+    loaded: LoadedRun,
     data_root: str | Path | None,
     runs: Sequence[str] | None,
     campaigns: Sequence[str] | None,
@@ -180,15 +179,12 @@ def _build(
     device: str,
     echo: Echo | None,
 ) -> MapBundle:
-    from vinelpr.rerank import load_head
-    from vinelpr.training.runs import describe_cached, load_scans
-
     config = loaded.config
-    root = Path(data_root) if data_root is not None else config.data.root  # type: ignore[attr-defined]
+    root = Path(data_root) if data_root is not None else config.data.root
     manifest = load_scans(config, Path(root) if root is not None else None, sensor)
     chosen = _select(manifest, runs, campaigns, stages, sites)
     map_sensor = str(chosen.sensor[0])
-    root = Path(config.data.root if root is None else root)  # type: ignore[attr-defined]
+    root = Path(config.data.root if root is None else root)
     head = load_head(rerank_head, device) if rerank_head is not None else None
     descriptors = describe_cached(loaded, chosen, echo)
     if head is not None and head.descriptor_dim != descriptors.shape[1]:
@@ -199,14 +195,14 @@ def _build(
     fusion, extrinsic = (None, None)
     if map_sensor == "fused":
         fusion, extrinsic = _fusion_settings(config, root)
-    model = loaded.describer.model  # type: ignore[attr-defined]
-    data_settings = config.data.model_dump(mode="json", exclude={"root"})  # type: ignore[attr-defined]
+    model = loaded.describer.model
+    data_settings = config.data.model_dump(mode="json", exclude={"root"})
     bundle = MapBundle(
         model_name=str(model.name),
         model_config=model.config_dict(),
         state_dict={k: v.detach().cpu() for k, v in model.state_dict().items()},
-        input_config=loaded.describer.input_config.model_dump(mode="json"),  # type: ignore[attr-defined]
-        descriptor=loaded.describer.descriptor.to_dict(),  # type: ignore[attr-defined]
+        input_config=loaded.describer.input_config.model_dump(mode="json"),
+        descriptor=loaded.describer.descriptor.to_dict(),
         sensor=map_sensor,
         database=map_database(chosen, descriptors, root),
         fusion=fusion,
@@ -262,10 +258,6 @@ def _extend(
     device: str,
     echo: Echo | None,
 ) -> MapBundle:
-    from vinelpr.models import DescriptorSpec, ModelDescriber, describe_manifest
-    from vinelpr.preprocess.backbone import ModelInputConfig
-    from vinelpr.training.runs import load_scans
-
     bundle = read_bundle(bundle_path)
     root = Path(data_root)
     config = _data_config(bundle.source.get("data") or {}, root, bundle.sensor)

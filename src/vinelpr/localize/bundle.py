@@ -29,20 +29,23 @@ import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
+import torch
 
+from vinelpr import __version__
 from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
-from vinelpr.errors import BundleError, VinelprError
+from vinelpr.config import FusionConfig, validate_config
+from vinelpr.errors import BundleError, ConfigError, VinelprError
 from vinelpr.finite import require_finite_state
 from vinelpr.io.arrays import load_npz
+from vinelpr.models.checkpoint import torch_bytes
+from vinelpr.models.describe import DescriptorSpec
+from vinelpr.models.registry import build_model
+from vinelpr.preprocess.backbone import ModelInputConfig
+from vinelpr.rerank import HeadFileError, RerankHead, load_head, save_head
 from vinelpr.utils import atomic_path
-
-if TYPE_CHECKING:
-    import torch
-
-    from vinelpr.rerank import RerankHead
 
 __all__ = [
     "BUNDLE_FORMAT",
@@ -177,9 +180,6 @@ class MapBundle:
 
     def build_model(self, device: str = "cpu") -> torch.nn.Module:
         """The backbone with its weights, in eval mode on ``device``."""
-        from vinelpr.errors import ConfigError
-        from vinelpr.models.registry import build_model
-
         try:
             model = build_model(self.model_name, **self.model_config)
             model.load_state_dict(self.state_dict, strict=True)
@@ -258,15 +258,7 @@ def _sha256(data: bytes) -> str:
     return sha256_bytes(data)
 
 
-def _torch_bytes(payload: Any) -> bytes:
-    from vinelpr.models.checkpoint import torch_bytes
-
-    return torch_bytes(payload)
-
-
 def _head_bytes(head: RerankHead) -> bytes:
-    from vinelpr.rerank import save_head
-
     with tempfile.TemporaryDirectory() as folder:
         target = Path(folder) / HEAD
         save_head(target, head)
@@ -281,12 +273,10 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
 
 def write_bundle(path: str | os.PathLike[str], bundle: MapBundle) -> Path:
     """Write ``bundle`` to ``path`` atomically (an uncompressed zip, see the module doc)."""
-    from vinelpr import __version__
-
     require_finite_state(bundle.state_dict, f"map bundle {path}")
     members = {
         CONFIG: json.dumps(bundle.config_dict(), indent=2, allow_nan=False).encode("utf-8"),
-        MODEL: _torch_bytes({k: v.detach().cpu() for k, v in bundle.state_dict.items()}),
+        MODEL: torch_bytes({k: v.detach().cpu() for k, v in bundle.state_dict.items()}),
         DATABASE: _npz_bytes(bundle.database.arrays()),
     }
     if bundle.head is not None:
@@ -403,8 +393,6 @@ def _config_field(config: dict[str, Any], key: str, kind: type, path: Path) -> A
 
 def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
     """Read and check a bundle written by :func:`write_bundle`."""
-    import torch
-
     source = Path(path)
     if source.is_file():
         verify_checksum(source, "map bundle")
@@ -460,8 +448,6 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
 
 def _descriptor_settings(value: Any, source: Path) -> dict[str, Any]:
     """The bundle's descriptor settings, checked (absent in older bundles: raw output)."""
-    from vinelpr.models.describe import DescriptorSpec
-
     if value is not None and not isinstance(value, dict):
         raise BundleError(f"{source}: {CONFIG} descriptor must be an object")
     try:
@@ -473,10 +459,6 @@ def _descriptor_settings(value: Any, source: Path) -> dict[str, Any]:
 def _check_settings(config: dict[str, Any], source: Path) -> None:
     """Validate the settings a localiser uses (an edited ``config.json`` fails here, before
     any scan is read, with the key named)."""
-    from vinelpr.config import FusionConfig, validate_config
-    from vinelpr.errors import ConfigError
-    from vinelpr.preprocess.backbone import ModelInputConfig
-
     sections = [("input_config", ModelInputConfig, config.get("input_config"))]
     if config.get("fusion") is not None:
         sections.append(("fusion", FusionConfig, config.get("fusion")))
@@ -496,8 +478,6 @@ def _check_settings(config: dict[str, Any], source: Path) -> None:
 
 
 def _read_head(data: bytes, source: Path) -> RerankHead:
-    from vinelpr.rerank import HeadFileError, load_head
-
     with tempfile.TemporaryDirectory() as folder:
         target = Path(folder) / HEAD
         target.write_bytes(data)

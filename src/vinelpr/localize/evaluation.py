@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from vinelpr.utils import atomic_path
 
@@ -45,8 +46,6 @@ def score_estimates(
     radius: float = SUCCESS_RADIUS,
 ) -> EstimateScores:
     """Errors and true-match flags of (N, 2) estimates against (N, 2) true positions."""
-    from scipy.spatial import cKDTree
-
     est = np.asarray(estimates, dtype=np.float64).reshape(-1, 2)
     true = np.asarray(truth, dtype=np.float64).reshape(-1, 2)
     error = np.linalg.norm(est - true, axis=1)
@@ -122,7 +121,7 @@ def precision_recall(
 
 def plot_precision_recall(curve: PrecisionRecall, path: str | Path, title: str = "") -> Path:
     """Save the precision-recall curve with its F1max point."""
-    import matplotlib
+    import matplotlib  # deferred: matplotlib, only for the plots
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt

@@ -25,18 +25,20 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from vinelpr.config import FusionConfig
 from vinelpr.errors import VinelprError
+from vinelpr.fusion import fuse_livox_velodyne
 from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle
 from vinelpr.localize.latency import StageLatency, stopwatch
-
-if TYPE_CHECKING:
-    from vinelpr.config import FusionConfig
-    from vinelpr.models import ModelDescriber
-    from vinelpr.retrieval import IndexConfig
+from vinelpr.models import DescriptorSpec, ModelDescriber
+from vinelpr.preprocess.backbone import ModelInputConfig, preprocess_cloud
+from vinelpr.retrieval import IndexConfig, build_index, rerank_search
+from vinelpr.sparse.workers import set_product_workers
+from vinelpr.utils import set_num_threads
 
 __all__ = [
     "DEFAULT_PRODUCT_WORKERS",
@@ -76,9 +78,6 @@ class Query:
 def set_inference_threads(threads: int | None, product_workers: int | None) -> None:
     """Torch intra-op threads and sparse product workers (each None: left as they are;
     product workers beyond the machine's cores are not used)."""
-    from vinelpr.sparse.workers import set_product_workers
-    from vinelpr.utils import set_num_threads
-
     set_num_threads(threads)
     if product_workers is not None:
         set_product_workers(max(1, min(int(product_workers), os.cpu_count() or 1, 2)))
@@ -141,8 +140,6 @@ class Localizer:
         top_k: int = DEFAULT_TOP_K,
         index: IndexConfig | str | None = None,
     ) -> None:
-        from vinelpr.retrieval import build_index
-
         if len(database) == 0:
             raise LocalizeError("the map holds no scan")
         if sensor == "fused" and (fusion is None or extrinsic is None):
@@ -176,10 +173,6 @@ class Localizer:
         index: IndexConfig | str | None = None,
     ) -> Localizer:
         """A localizer of an in-memory bundle."""
-        from vinelpr.config import FusionConfig
-        from vinelpr.models import DescriptorSpec, ModelDescriber
-        from vinelpr.preprocess.backbone import ModelInputConfig
-
         describer = ModelDescriber(
             bundle.build_model(device),
             ModelInputConfig.model_validate(bundle.input_config),
@@ -230,8 +223,6 @@ class Localizer:
 
     def fuse(self, livox: np.ndarray, velodyne: np.ndarray) -> np.ndarray:
         """The fused (K, 4) cloud (x, y, z, 0) of a pair, as the map's fused scans were made."""
-        from vinelpr.fusion import fuse_livox_velodyne
-
         fusion = self.fusion
         assert fusion is not None and self.extrinsic is not None
         fused = fuse_livox_velodyne(
@@ -281,9 +272,6 @@ class Localizer:
         """Localise queued scans with one forward pass for all of them (faster per scan than
         one by one; the same matches). Each match's latency holds its own fusion and
         preprocessing, and an equal share of the batch's forward, search and re-ranking."""
-        from vinelpr.preprocess.backbone import preprocess_cloud
-        from vinelpr.retrieval import rerank_search
-
         if not queries:
             return []
         own: list[dict[str, float]] = []

@@ -18,7 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
+from vinelpr.datasets.gps import DEFAULT_MAX_GAP_S
+from vinelpr.errors import CloudFormatError
+from vinelpr.localize.bundle import read_bundle
 from vinelpr.localize.evaluation import (
     SUCCESS_RADIUS,
     PrecisionRecall,
@@ -29,7 +33,9 @@ from vinelpr.localize.evaluation import (
 from vinelpr.localize.latency import STAGES, StageLatency, latency_table, summarize_latency
 from vinelpr.localize.localizer import DEFAULT_THRESHOLD, Localizer, Match, Query
 from vinelpr.localize.stream import ScanFrame, StreamReport, open_stream
+from vinelpr.preprocess.clean import EmptyCloudError
 from vinelpr.utils import atomic_write_text, check_writable
+from vinelpr.viz.trajectory import plot_trajectory_matches
 
 __all__ = ["RESULT_COLUMNS", "LocalizationRun", "localize_frames", "localize_source"]
 
@@ -99,8 +105,6 @@ def localize_frames(
 ) -> tuple[list[ScanFrame], list[Match], list[str]]:
     """Localise frames in order, ``batch`` scans per forward pass; scans that cannot be
     used (empty after cleaning, unreadable) are skipped and named in the returned notes."""
-    from tqdm.auto import tqdm
-
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
     done: list[ScanFrame] = []
@@ -122,9 +126,6 @@ def localize_frames(
 
 def _frame_query(localizer: Localizer, frame: ScanFrame, notes: list[str]) -> Query | None:
     """The frame's clouds as a query (None, with a note, when they cannot be read)."""
-    from vinelpr.errors import CloudFormatError
-    from vinelpr.preprocess.clean import EmptyCloudError
-
     try:
         clouds = frame.clouds()
     except (EmptyCloudError, CloudFormatError) as exc:
@@ -149,9 +150,6 @@ def _flush(
 ) -> None:
     """Localise the queued scans together; a batch holding an unusable scan (empty after
     cleaning, malformed) is localised one by one so that only that scan is skipped."""
-    from vinelpr.errors import CloudFormatError
-    from vinelpr.preprocess.clean import EmptyCloudError
-
     try:
         found = localizer.localize_many([query for _, query in queued])
         pairs = list(zip([frame for frame, _ in queued], found, strict=True))
@@ -224,11 +222,11 @@ def localize_source(
     """Localise every scan (pair) of ``source`` against ``bundle``; write the results
     (``out`` is checked to be writable before any scan is read)."""
     check_writable(out, "results")
-    bundle_data = _read(bundle)
+    bundle_data = read_bundle(bundle)
     localizer = Localizer.from_bundle(bundle_data, device, threshold=threshold)
     sensors = ("livox", "velodyne") if localizer.needs_pair else (localizer.sensor,)
     tolerance = (bundle_data.fusion or {}).get("pair_tolerance_s", 0.05)
-    max_gap = (bundle_data.source.get("data") or {}).get("gps_max_gap_s", 0.2)
+    max_gap = (bundle_data.source.get("data") or {}).get("gps_max_gap_s", DEFAULT_MAX_GAP_S)
     with open_stream(
         source,
         sensors,
@@ -248,12 +246,6 @@ def localize_source(
         echo(result.summary())
         echo("written: " + ", ".join(str(p) for p in result.outputs.values()))
     return result
-
-
-def _read(bundle: str | Path) -> Any:
-    from vinelpr.localize.bundle import read_bundle
-
-    return read_bundle(bundle)
 
 
 def _write_outputs(result: LocalizationRun, localizer: Localizer, out: Path, plots: bool) -> None:
@@ -295,8 +287,6 @@ def _write_outputs(result: LocalizationRun, localizer: Localizer, out: Path, plo
             stem.with_name(stem.name + "_pr.csv"), _pr_csv(curve)
         )
         if plots:
-            from vinelpr.viz.trajectory import plot_trajectory_matches
-
             result.outputs["pr_png"] = plot_precision_recall(
                 curve, stem.with_name(stem.name + "_pr.png")
             )

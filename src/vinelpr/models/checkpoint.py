@@ -26,6 +26,7 @@ from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
 from vinelpr.errors import ConfigError, VinelprError
 from vinelpr.finite import require_finite_state
 from vinelpr.models.base import DescriptorModel
+from vinelpr.models.registry import build_model
 from vinelpr.utils import atomic_write_bytes
 
 __all__ = [
@@ -119,8 +120,6 @@ def load_checkpoint(
     The model is in eval mode on ``map_location``; ``payload["extra"]`` is what
     :func:`save_checkpoint` was given.
     """
-    from vinelpr.models.registry import build_model
-
     source = Path(path)
     payload = read_checkpoint(source)
     try:

@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+from vinelpr.config import load_config
 from vinelpr.training.augment import Augmenter
 from vinelpr.training.checkpoint import (
     TrainingCheckpointError,
@@ -86,6 +87,4 @@ __all__ = [
 
 def load_training_config(path: str | None = None, overrides: tuple[str, ...] | list[str] = ()):
     """:func:`vinelpr.config.load_config` with the :class:`TrainingRunConfig` schema."""
-    from vinelpr.config import load_config
-
     return load_config(path, overrides, schema=TrainingRunConfig)

@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from vinelpr.errors import VinelprError
+from vinelpr.models import read_checkpoint, save_checkpoint
 
 __all__ = [
     "TRAINING_FORMAT",
@@ -76,16 +77,12 @@ def write_training_checkpoint(
     path: str | os.PathLike[str], model: torch.nn.Module, extra: dict[str, Any]
 ) -> Path:
     """Save ``model`` with ``extra`` (plus the training format tag), atomically."""
-    from vinelpr.models import save_checkpoint
-
     payload = {"format": TRAINING_FORMAT, "format_version": TRAINING_VERSION, **extra}
     return save_checkpoint(path, model, extra=payload)
 
 
 def read_training_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The payload of a training checkpoint (model checkpoint fields plus ``extra``)."""
-    from vinelpr.models import read_checkpoint
-
     payload = read_checkpoint(path)
     extra = payload["extra"]
     if extra.get("format") != TRAINING_FORMAT:
