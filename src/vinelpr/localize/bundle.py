@@ -24,7 +24,6 @@ import datetime as _dt
 import io
 import json
 import os
-import pickle
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
@@ -35,17 +34,17 @@ import numpy as np
 import torch
 
 from vinelpr import __version__
-from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
+from vinelpr.artefacts import UNREADABLE, Artefact
+from vinelpr.checksum import sha256_bytes
 from vinelpr.config import FusionConfig, validate_config
 from vinelpr.errors import BundleError, ConfigError, VinelprError
 from vinelpr.finite import require_finite_state
 from vinelpr.io.arrays import load_npz
-from vinelpr.models.checkpoint import torch_bytes
+from vinelpr.models.checkpoint import torch_bytes, torch_payload
 from vinelpr.models.describe import DescriptorSpec
 from vinelpr.models.registry import build_model
 from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.rerank import HeadFileError, RerankHead, load_head, save_head
-from vinelpr.utils import atomic_path
 
 __all__ = [
     "BUNDLE_FORMAT",
@@ -68,6 +67,7 @@ DATABASE = "database.npz"
 _TEXT_COLUMNS = ("site", "campaign", "stage", "run", "sensor", "path")
 #: Largest map database read (descriptors and columns together).
 MAX_DATABASE_BYTES = 4 << 30
+BUNDLE_FILE = Artefact("map bundle", BUNDLE_FORMAT, BUNDLE_VERSION, BundleError)
 
 
 @dataclass(frozen=True)
@@ -254,10 +254,6 @@ class MapInfo:
         return "\n".join(lines)
 
 
-def _sha256(data: bytes) -> str:
-    return sha256_bytes(data)
-
-
 def _head_bytes(head: RerankHead) -> bytes:
     with tempfile.TemporaryDirectory() as folder:
         target = Path(folder) / HEAD
@@ -286,15 +282,14 @@ def write_bundle(path: str | os.PathLike[str], bundle: MapBundle) -> Path:
         "format_version": BUNDLE_VERSION,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "vinelpr_version": __version__,
-        "members": {name: _sha256(data) for name, data in members.items()},
+        "members": {name: sha256_bytes(data) for name, data in members.items()},
     }
     target = Path(path)
-    with atomic_path(target) as tmp:
+    with BUNDLE_FILE.writing(target) as tmp:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as archive:
             archive.writestr(MANIFEST, json.dumps(manifest, indent=2) + "\n")
             for name, data in members.items():
                 archive.writestr(name, data)
-    write_checksum(target)
     return target
 
 
@@ -302,24 +297,13 @@ class _Reader:
     """Checked access to the members of a bundle file."""
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        if not path.is_file():
-            raise BundleError(f"{path}: map bundle not found")
+        self.path = BUNDLE_FILE.source(path)
         try:
             self.archive = zipfile.ZipFile(path, "r")
             self.manifest = json.loads(self._raw(MANIFEST))
         except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
-            raise BundleError(
-                f"{path}: not a readable map bundle (truncated or corrupt?): {exc}"
-            ) from None
-        if not isinstance(self.manifest, dict) or self.manifest.get("format") != BUNDLE_FORMAT:
-            raise BundleError(f"{path}: not a vinelpr map bundle (no {BUNDLE_FORMAT} manifest)")
-        version = self.manifest.get("format_version")
-        if version != BUNDLE_VERSION:
-            raise BundleError(
-                f"{path}: map bundle format version {version!r}; this vinelpr reads version "
-                f"{BUNDLE_VERSION}"
-            )
+            raise BUNDLE_FILE.unreadable(path, exc) from None
+        BUNDLE_FILE.check_format(self.manifest, path)
         members = self.manifest.get("members")
         if not isinstance(members, dict) or not {CONFIG, MODEL, DATABASE} <= set(members):
             raise BundleError(f"{path}: manifest lists no {CONFIG}, {MODEL} and {DATABASE}")
@@ -355,7 +339,7 @@ class _Reader:
             data = self._raw(name)
         except (zipfile.BadZipFile, OSError, EOFError) as exc:
             raise BundleError(f"{self.path}: member {name!r} is corrupt: {exc}") from None
-        if _sha256(data) != self.members.get(name):
+        if sha256_bytes(data) != self.members.get(name):
             raise BundleError(f"{self.path}: checksum mismatch for member {name!r} (file corrupt)")
         return data
 
@@ -394,8 +378,6 @@ def _config_field(config: dict[str, Any], key: str, kind: type, path: Path) -> A
 def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
     """Read and check a bundle written by :func:`write_bundle`."""
     source = Path(path)
-    if source.is_file():
-        verify_checksum(source, "map bundle")
     reader = _Reader(source)
     try:
         config = reader.json(CONFIG)
@@ -403,10 +385,8 @@ def read_bundle(path: str | os.PathLike[str]) -> MapBundle:
             raise BundleError(f"{source}: {CONFIG} is not an object")
         model = _config_field(config, "model", dict, source)
         try:
-            state_dict = torch.load(
-                io.BytesIO(reader.read(MODEL)), map_location="cpu", weights_only=True
-            )
-        except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as exc:
+            state_dict = torch_payload(io.BytesIO(reader.read(MODEL)))
+        except UNREADABLE as exc:
             raise BundleError(f"{source}: {MODEL} unreadable: {exc}") from None
         if not isinstance(state_dict, dict):
             raise BundleError(f"{source}: {MODEL} holds no state dict")

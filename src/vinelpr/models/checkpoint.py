@@ -16,18 +16,16 @@ from __future__ import annotations
 import io
 import os
 import pickle
-import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import torch
 
-from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
+from vinelpr.artefacts import Artefact
 from vinelpr.errors import ConfigError, VinelprError
 from vinelpr.finite import require_finite_state
 from vinelpr.models.base import DescriptorModel
 from vinelpr.models.registry import build_model
-from vinelpr.utils import atomic_write_bytes
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -37,6 +35,7 @@ __all__ = [
     "read_checkpoint",
     "save_checkpoint",
     "torch_bytes",
+    "torch_payload",
 ]
 
 CHECKPOINT_FORMAT = "vinelpr-model"
@@ -46,6 +45,11 @@ CHECKPOINT_VERSION = 1
 class CheckpointError(VinelprError):
     """A checkpoint file is missing, truncated, of another format or version, or names an
     unknown model."""
+
+
+CHECKPOINT = Artefact(
+    "checkpoint", CHECKPOINT_FORMAT, CHECKPOINT_VERSION, CheckpointError, "model checkpoint"
+)
 
 
 def save_checkpoint(
@@ -67,14 +71,12 @@ def save_checkpoint(
     }
     data = torch_bytes(payload)
     try:  # what cannot be read back without running code never replaces the target
-        torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        torch_payload(io.BytesIO(data))
     except pickle.UnpicklingError as exc:
         raise CheckpointError(
             f"{target}: extra must hold plain Python values and tensors only ({exc})"
         ) from None
-    atomic_write_bytes(target, data)
-    write_checksum(target, sha256_bytes(data))
-    return target
+    return CHECKPOINT.write(target, data)
 
 
 def torch_bytes(payload: Any) -> bytes:
@@ -85,26 +87,16 @@ def torch_bytes(payload: Any) -> bytes:
     return buffer.getvalue()
 
 
+def torch_payload(source: str | os.PathLike[str] | BinaryIO) -> Any:
+    """``torch.load`` of plain data only (``weights_only=True``: nothing that runs code is
+    unpickled), onto the CPU."""
+    return torch.load(source, map_location="cpu", weights_only=True)
+
+
 def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The checked payload of a checkpoint (no model built)."""
     source = Path(path)
-    if not source.is_file():
-        raise CheckpointError(f"{source}: checkpoint file not found")
-    verify_checksum(source, "checkpoint")
-    try:
-        payload = torch.load(source, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
-        raise CheckpointError(
-            f"{source}: not a readable checkpoint (truncated or corrupt?): {exc}"
-        ) from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{source}: not a vinelpr model checkpoint")
-    version = payload.get("format_version")
-    if version != CHECKPOINT_VERSION:
-        raise CheckpointError(
-            f"{source}: checkpoint format version {version!r}; this vinelpr reads version "
-            f"{CHECKPOINT_VERSION}"
-        )
+    payload = CHECKPOINT.read(source, torch_payload)
     for key, kind in (("model", str), ("config", dict), ("state_dict", dict), ("extra", dict)):
         if not isinstance(payload.get(key), kind):
             raise CheckpointError(f"{source}: checkpoint field {key!r} missing or malformed")

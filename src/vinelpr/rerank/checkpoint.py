@@ -12,20 +12,17 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from vinelpr.checksum import sha256_bytes, verify_checksum, write_checksum
+from vinelpr.artefacts import Artefact
 from vinelpr.errors import VinelprError
 from vinelpr.finite import require_finite_state
-from vinelpr.models.checkpoint import torch_bytes
+from vinelpr.models.checkpoint import torch_bytes, torch_payload
 from vinelpr.rerank.head import RerankHead
-from vinelpr.utils import atomic_write_bytes
 
 __all__ = ["HEAD_FORMAT", "HEAD_FORMAT_VERSION", "HeadFileError", "load_head", "save_head"]
 
@@ -35,6 +32,9 @@ HEAD_FORMAT_VERSION = 1
 
 class HeadFileError(VinelprError):
     """A re-ranking head file is missing, corrupt, of another format or version."""
+
+
+HEAD_FILE = Artefact("re-ranking head", HEAD_FORMAT, HEAD_FORMAT_VERSION, HeadFileError)
 
 
 def save_head(path: str | os.PathLike[str], head: RerankHead) -> Path:
@@ -55,10 +55,7 @@ def save_head(path: str | os.PathLike[str], head: RerankHead) -> Path:
         ),
         "training": json.dumps(head.training_info, allow_nan=False),
     }
-    data = torch_bytes(payload)
-    atomic_write_bytes(target, data)
-    write_checksum(target, sha256_bytes(data))
-    return target
+    return HEAD_FILE.write(target, torch_bytes(payload))
 
 
 def _field(payload: dict[str, Any], name: str, kind: type, source: Path) -> Any:
@@ -71,20 +68,7 @@ def _field(payload: dict[str, Any], name: str, kind: type, source: Path) -> Any:
 def load_head(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> RerankHead:
     """Rebuild a head saved by :func:`save_head` (in eval mode, on ``device``)."""
     source = Path(path)
-    if not source.is_file():
-        raise HeadFileError(f"{source}: re-ranking head file not found")
-    verify_checksum(source, "re-ranking head")
-    try:
-        payload = torch.load(source, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
-        raise HeadFileError(f"{source}: not a readable head file (truncated?): {exc}") from None
-    if not isinstance(payload, dict) or payload.get("format") != HEAD_FORMAT:
-        raise HeadFileError(f"{source}: not a vinelpr re-ranking head file")
-    version = payload.get("format_version")
-    if version != HEAD_FORMAT_VERSION:
-        raise HeadFileError(
-            f"{source}: head format version {version}; this vinelpr reads {HEAD_FORMAT_VERSION}"
-        )
+    payload = HEAD_FILE.read(source, torch_payload)
     try:
         config = json.loads(_field(payload, "config", str, source))
         training = json.loads(_field(payload, "training", str, source))
