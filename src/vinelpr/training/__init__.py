@@ -5,6 +5,9 @@
 - :class:`PairBatchSampler` (anchor + positive pairs, batch expansion),
   :class:`PairMasks`, :class:`Augmenter`;
 - :func:`compute_gradients`: single pass or multistage backpropagation, distributed;
+- :mod:`~vinelpr.training.runs`: a trained run as a service (load it, read its scans,
+  describe them with a cache, train its re-ranking head); imported on its own, not
+  by this package, so ``import vinelpr.training`` stays as light as it was;
 - :class:`Trainer` and :func:`run_training` (checkpoints, resume, metrics)::
 
       from vinelpr.config import load_config
@@ -16,6 +19,7 @@
 
 from __future__ import annotations
 
+from vinelpr.config import load_config
 from vinelpr.training.augment import Augmenter
 from vinelpr.training.checkpoint import (
     TrainingCheckpointError,
@@ -83,6 +87,4 @@ __all__ = [
 
 def load_training_config(path: str | None = None, overrides: tuple[str, ...] | list[str] = ()):
     """:func:`vinelpr.config.load_config` with the :class:`TrainingRunConfig` schema."""
-    from vinelpr.config import load_config
-
     return load_config(path, overrides, schema=TrainingRunConfig)
