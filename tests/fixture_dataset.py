@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -28,7 +29,9 @@ import numpy as np
 from vinelpr.datasets.calibration import write_calibration_yaml
 from vinelpr.datasets.campaigns import write_campaigns_yaml
 from vinelpr.datasets.layouts import get_layout
+from vinelpr.datasets.layouts.generic import write_poses_csv
 from vinelpr.datasets.layouts.tempo_vine import run_name, write_gps_csv
+from vinelpr.datasets.loader import load_dataset
 from vinelpr.errors import DatasetError
 from vinelpr.io import latlon_to_utm, utm_to_latlon
 
@@ -263,3 +266,37 @@ def make_fixture_dataset(
     extrinsics = fixture_extrinsics()
     write_calibration_yaml(root, {s: extrinsics[s] for s in sensors}, common_frame="livox")
     return root
+
+
+def as_generic_sequences(
+    tempo_root: Path,
+    out: Path,
+    folders: Mapping[str, str] | None = None,
+) -> Path:
+    """A TEMPO-VINE dataset rewritten as generic sequences: one folder ``<run>_<NN>`` per
+    run with a scan folder per sensor (``folders``: sensor -> folder name; default livox/
+    and velodyne/) and a ``poses.csv`` of the scans' GPS positions in local metres
+    (easting - 500000, northing - 4000000), plus the calibration."""
+    chosen = dict(folders or {"livox": "livox", "velodyne": "velodyne"})
+    manifest = load_dataset(tempo_root, warn=False)
+    for key, rows in manifest.groups(("site", "campaign", "run")):
+        run = manifest.select(rows)
+        sequence = out / f"{key[2]}_{key[1]}"
+        for sensor, folder in chosen.items():
+            target = sequence / folder
+            target.mkdir(parents=True)
+            for path in run.where(sensor=sensor).path:
+                shutil.copy2(path, target / Path(path).name)
+        reference = run.where(sensor=next(iter(chosen)))
+        order = np.argsort(reference.timestamp)
+        stamps = reference.timestamp[order]
+        xy = reference.positions()[order] - [500_000.0, 4_000_000.0]
+        # poses a little beyond the scans so the other sensors' scans are inside the track
+        first, last = stamps[0] - 200_000_000, stamps[-1] + 200_000_000
+        write_poses_csv(
+            sequence / "poses.csv",
+            np.concatenate([[first], stamps, [last]]),
+            np.vstack([xy[:1], xy, xy[-1:]]),
+        )
+    write_calibration_yaml(out, fixture_extrinsics(), common_frame="livox")
+    return out

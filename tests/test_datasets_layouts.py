@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fixture_dataset import fixture_extrinsics, make_fixture_dataset
+from fixture_dataset import as_generic_sequences, fixture_extrinsics, make_fixture_dataset
 from vinelpr.datasets import format_summary, load_dataset, summarize
 from vinelpr.datasets.calibration import write_calibration_yaml
 from vinelpr.datasets.layouts import (
@@ -25,7 +25,6 @@ from vinelpr.datasets.layouts import (
     get_layout,
 )
 from vinelpr.datasets.layouts.base import subfolders
-from vinelpr.datasets.layouts.generic import write_poses_csv
 from vinelpr.datasets.layouts.tempo_vine import write_gps_csv
 from vinelpr.datasets.report import LoadReport
 from vinelpr.errors import DatasetError
@@ -111,39 +110,12 @@ def test_fast_lio_keyframe_folder_reads_as_generic(tmp_path: Path) -> None:
         load_dataset(tmp_path, scans="PCD", poses="optimized_poses.txt", warn=False)
 
 
-def _as_generic(tempo_root: Path, out: Path) -> Path:
-    """The TEMPO-VINE fixture rewritten as generic sequences: one folder per run with
-    livox/ and velodyne/ scans and a poses.csv of the GPS positions (metres)."""
-    manifest = load_dataset(tempo_root, warn=False)
-    for key, rows in manifest.groups(("site", "campaign", "run")):
-        run = manifest.select(rows)
-        sequence = out / f"{key[2]}_{key[1]}"
-        for sensor in ("livox", "velodyne"):
-            target = sequence / sensor
-            target.mkdir(parents=True)
-            for path in run.where(sensor=sensor).path:
-                shutil.copy2(path, target / Path(path).name)
-        livox = run.where(sensor="livox")
-        order = np.argsort(livox.timestamp)
-        # poses a little beyond the scans so every Velodyne scan is inside the track
-        stamps = livox.timestamp[order]
-        xy = livox.positions()[order] - [500_000.0, 4_000_000.0]
-        first, last = stamps[0] - S // 5, stamps[-1] + S // 5
-        write_poses_csv(
-            sequence / "poses.csv",
-            np.concatenate([[first], stamps, [last]]),
-            np.vstack([xy[:1], xy, xy[-1:]]),
-        )
-    write_calibration_yaml(out, fixture_extrinsics(), common_frame="livox")
-    return out
-
-
 def test_fuse_and_stream_work_on_generic_sequences(tmp_path: Path) -> None:
     tempo = tmp_path / "tempo"
     make_fixture_dataset(
         tempo, runs=("run1", "run2"), campaigns={"05": ("2025-06-25", "flowering")}
     )
-    generic = _as_generic(tempo, tmp_path / "generic")
+    generic = as_generic_sequences(tempo, tmp_path / "generic")
     assert detect(generic).name == "generic"
     before = load_dataset(generic, warn=False)
     assert sorted(set(before.run)) == ["run1_05", "run2_05"]

@@ -24,11 +24,13 @@ from vinelpr.training.data import follow_layout
 S = 1_000_000_000
 
 
-def _sequence(xs: list[float], run: str = "seq", period_s: float = 10.0) -> Manifest:
+def _sequence(
+    xs: list[float], run: str = "seq", period_s: float = 10.0, site: str = ""
+) -> Manifest:
     n = len(xs)
     return Manifest(
         dataset="generic",
-        site="",
+        site=site,
         campaign="",
         date="",
         stage="",
@@ -77,8 +79,12 @@ def test_masked_search_equals_brute_force() -> None:
 
 
 def test_cross_sequence_pairs_and_the_sequences_split() -> None:
+    separate = Manifest.concat([_sequence([0, 1], "a"), _sequence([0, 1], "b")])
+    with pytest.raises(DatasetError, match=r"not in one frame.*shared_frame"):
+        cross_sequence_pair(separate, ["a"], ["b"])  # each SLAM run has its own origin
     manifest = Manifest.concat(
-        [_sequence([0, 1, 2], "a"), _sequence([0, 1, 2], "b"), _sequence([0, 1], "c")]
+        [_sequence([0, 1, 2], name, site="farm") for name in ("a", "b")]
+        + [_sequence([0, 1], "c", site="farm")]
     )
     assert query_sequence(manifest) == "c"
     assert sorted(set(sequences_train(manifest).run)) == ["a", "b"]

@@ -539,9 +539,31 @@ device_option = click.option("--device", default="cpu", show_default=True)
 @sensor_option
 @click.option(
     "--protocol",
-    type=click.Choice(["tempo_vine", "zones"]),
-    default="tempo_vine",
+    type=click.Choice(["auto", "tempo_vine", "zones", "sequences", "loop_closure"]),
+    default="auto",
     show_default=True,
+    help="auto: what the run's training split held out (tempo_vine: run2 vs run1 + run3; "
+    "zones: the BLT test zones; sequences: generic sequences against each other; "
+    "loop_closure: each scan against the scans of its sequence at least --min-age s older).",
+)
+@click.option(
+    "--database",
+    multiple=True,
+    metavar="SEQ",
+    help="Protocol sequences: a database sequence (repeatable; default: the others).",
+)
+@click.option(
+    "--queries",
+    multiple=True,
+    metavar="SEQ",
+    help="Protocol sequences: a query sequence (repeatable; default: the last one).",
+)
+@click.option(
+    "--min-age",
+    type=float,
+    default=30.0,
+    show_default=True,
+    help="Protocol loop_closure: seconds a database scan must be older than its query.",
 )
 @click.option(
     "--rerank",
@@ -559,6 +581,9 @@ def evaluate(
     data_root: Path | None,
     sensor: str | None,
     protocol: str,
+    database: tuple[str, ...],
+    queries: tuple[str, ...],
+    min_age: float,
     rerank_head: Path | None,
     out: Path | None,
     device: str,
@@ -567,6 +592,8 @@ def evaluate(
     """Evaluate a trained run: Recall@N and Recall@1%, per-query CSV, curves and maps."""
     from vinelpr.experiments.evaluate import evaluate_run
 
+    if database or queries:
+        protocol = "sequences" if protocol == "auto" else protocol
     evaluate_run(
         run,
         data_root=data_root,
@@ -577,6 +604,9 @@ def evaluate(
         device=device,
         echo=click.echo,
         force=force,
+        database=database,
+        queries=queries,
+        min_age_s=min_age,
     )
 
 
@@ -759,7 +789,11 @@ def map_group() -> None:
     default=None,
     help="Dataset root (default: the run's data.root).",
 )
-@click.option("--runs", default="run1,run3", show_default=True, help="Runs mapped.")
+@click.option(
+    "--runs",
+    default=None,
+    help="Runs mapped (default: run1,run3 of a TEMPO-VINE dataset, every run otherwise).",
+)
 @click.option("--campaigns", default=None, help="Only these campaigns, e.g. 05,08.")
 @click.option("--stages", default=None, help="Only these phenological stages.")
 @click.option(
@@ -776,7 +810,7 @@ def map_group() -> None:
 def map_build(
     model: Path,
     data: Path | None,
-    runs: str,
+    runs: str | None,
     campaigns: str | None,
     stages: str | None,
     rerank: Path | None,
@@ -790,7 +824,7 @@ def map_build(
     build_map(
         model,
         data,
-        runs=_split_list(runs),
+        runs="auto" if runs is None else _split_list(runs),
         campaigns=_split_list(campaigns),
         stages=_split_list(stages),
         rerank_head=rerank,

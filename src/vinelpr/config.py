@@ -163,6 +163,9 @@ class DataConfig(StrictModel):
     poses: str | None = Field(
         None, description="generic sequences: the pose file, relative to each sequence"
     )
+    shared_frame: bool = Field(
+        False, description="generic sequences: their poses share one frame (one map)"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> DataConfig:

@@ -42,17 +42,22 @@ def find_neighbours(query_xy: np.ndarray, db_xy: np.ndarray, radius: float) -> l
 def single_frame(manifest: Manifest) -> None:
     """Raise DatasetError unless all positions share one coordinate frame (one zone).
 
-    Local coordinates (zone "") of different datasets or runs cannot be compared.
+    Local coordinates (zone "") of different datasets or runs cannot be compared, unless
+    the reader put them in one frame by naming their common ``site`` (generic sequences
+    read with ``shared_frame=True``).
     """
     zones = manifest.unique("zone")
     if len(zones) > 1:
         raise DatasetError(f"positions are in several UTM zones {zones.tolist()}; select one first")
     if len(zones) == 1 and zones[0] == "":
-        frames = len(manifest.group_ids(("dataset", "run"))[1])
+        sites = manifest.unique("site").tolist()
+        key = ("dataset", "site") if all(sites) else ("dataset", "run")
+        frames = len(manifest.group_ids(key)[1])
         if frames > 1:
             raise DatasetError(
                 "local (non-GPS) positions of several sequences are not in one frame; "
-                "select one sequence first"
+                "select one sequence, or set data.shared_frame=true (--shared-frame) if "
+                "their poses share one frame"
             )
 
 

@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from vinelpr.datasets.campaigns import STAGES
 from vinelpr.datasets.manifest import Manifest
+from vinelpr.datasets.neighbours import single_frame
 from vinelpr.errors import DatasetError
 from vinelpr.io import latlon_to_utm
 
@@ -271,6 +272,7 @@ def cross_sequence_pair(
         raise DatasetError(f"no sequence named {missing}; the data has {sorted(runs)}")
     if overlap := sorted(set(database) & set(queries)):
         raise DatasetError(f"sequences {overlap} are both database and queries")
+    single_frame(manifest.where(run=[*database, *queries]))
     label = name or f"{'+'.join(database)} <- {'+'.join(queries)}"
     return EvalPair(label, manifest.where(run=list(database)), manifest.where(run=list(queries)))
 

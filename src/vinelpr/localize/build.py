@@ -13,7 +13,7 @@ import json
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -132,7 +132,7 @@ def build_map(
     run_or_checkpoint: str | Path,
     data_root: str | Path | None = None,
     *,
-    runs: Sequence[str] | None = DEFAULT_MAP_RUNS,
+    runs: Sequence[str] | Literal["auto"] | None = "auto",
     campaigns: Sequence[str] | None = None,
     stages: Sequence[str] | None = None,
     sites: Sequence[str] | None = None,
@@ -147,6 +147,8 @@ def build_map(
     """Describe the chosen scans with a trained run and make a bundle (written to ``out``).
 
     ``data_root`` defaults to the run's ``data.root``; ``sensor`` to the run's sensor.
+    ``runs="auto"`` maps TEMPO-VINE's database runs (run1, run3) and every run of other
+    layouts (None: every run).
     A ``fused`` map records the fusion config and extrinsic so that live Livox +
     Velodyne pairs are fused as the map scans were. ``out`` is checked to be writable
     before any scan is described; it and the run folder (its descriptor cache) are
@@ -168,7 +170,7 @@ def build_map(
 def _build(
     loaded: LoadedRun,
     data_root: str | Path | None,
-    runs: Sequence[str] | None,
+    runs: Sequence[str] | Literal["auto"] | None,
     campaigns: Sequence[str] | None,
     stages: Sequence[str] | None,
     sites: Sequence[str] | None,
@@ -182,6 +184,9 @@ def _build(
     config = loaded.config
     root = Path(data_root) if data_root is not None else config.data.root
     manifest = load_scans(config, Path(root) if root is not None else None, sensor)
+    if runs == "auto":
+        tempo_vine = "tempo_vine" in manifest.unique("dataset").tolist()
+        runs = DEFAULT_MAP_RUNS if tempo_vine else None
     chosen = _select(manifest, runs, campaigns, stages, sites)
     map_sensor = str(chosen.sensor[0])
     root = Path(config.data.root if root is None else root)

@@ -185,8 +185,12 @@ def load_configured_dataset(config: TrainingRunConfig) -> Manifest:
         )
     if detected == "generic":
         options.update({k: v for k, v in (("scans", data.scans), ("poses", data.poses)) if v})
-    elif data.scans or data.poses:
-        raise ConfigError(f"data.scans and data.poses apply to generic sequences, not {detected}")
+        options["shared_frame"] = data.shared_frame
+    elif data.scans or data.poses or data.shared_frame:
+        raise ConfigError(
+            f"data.scans, data.poses and data.shared_frame apply to generic sequences, "
+            f"not {detected}"
+        )
     if detected == "manifest":
         options = {}
     return load_dataset(root, layout=detected, warn=False, **options)

@@ -31,6 +31,10 @@ are assumed 0.1 s apart. CSV pose times are nanoseconds when the header says so
 nanoseconds if all values are integers of magnitude >= 1e12, else seconds.
 
 Positions are local metric coordinates (metres): ``zone`` is "" and ``gps_status`` -1.
+Each sequence has its own frame (SLAM starts every run at its own origin), so positions
+of different sequences are never compared, unless ``shared_frame=True`` says their
+poses share one frame (aligned to one map, or GNSS-referenced): then ``site`` is the
+dataset folder's name for all of them, and cross-sequence training and evaluation work.
 """
 
 from __future__ import annotations
@@ -254,6 +258,7 @@ class GenericLayout(Layout):
         "plane",
         "sensor",
         "max_gap",
+        "shared_frame",
     )
 
     def sequences(self, root: Path) -> list[Path]:
@@ -353,6 +358,7 @@ class GenericLayout(Layout):
         plane: str = "xy",
         sensor: str | None = None,
         max_gap: float = DEFAULT_MAX_GAP_S,
+        shared_frame: bool = False,
         **unknown: Any,
     ) -> tuple[Manifest, LoadReport]:
         """Read one sequence, or every sequence of a folder of them, into a Manifest.
@@ -360,6 +366,7 @@ class GenericLayout(Layout):
         ``scans``, ``poses`` and ``times`` default to what is found in each sequence
         (relative paths are taken relative to the sequence); given, they make ``root``
         one sequence. ``sensor`` names the scans of a one-sensor sequence.
+        ``shared_frame`` declares that the sequences' poses share one frame.
         """
         if unknown:
             raise DatasetError(f"options {sorted(unknown)} do not apply to layout 'generic'")
@@ -379,6 +386,8 @@ class GenericLayout(Layout):
             for seq in sequences
         ]
         manifest = Manifest.concat([p for part in parts for p in part])
+        if shared_frame:
+            manifest = manifest.replace(site=np.full(len(manifest), path.name))
         if len(manifest) == 0:
             raise DatasetError(f"no scan of {path} has a pose within {max_gap} s:\n{report}")
         return manifest, report
