@@ -51,7 +51,8 @@ def single_frame(manifest: Manifest) -> None:
         raise DatasetError(f"positions are in several UTM zones {zones.tolist()}; select one first")
     if len(zones) == 1 and zones[0] == "":
         sites = manifest.unique("site").tolist()
-        key = ("dataset", "site") if all(sites) else ("dataset", "run")
+        shared = all(sites) and manifest.unique("dataset").tolist() == ["generic"]
+        key = ("dataset", "site") if shared else ("dataset", "run")
         frames = len(manifest.group_ids(key)[1])
         if frames > 1:
             raise DatasetError(
