@@ -7,6 +7,8 @@ import os
 import platform
 from importlib.metadata import PackageNotFoundError, version
 
+from vinelpr import __version__
+
 OPTIONAL_PACKAGES = ("faiss-cpu", "embreex", "rosbags", "pyproj", "spconv", "matplotlib")
 
 
@@ -21,8 +23,6 @@ def system_info() -> dict[str, str]:
     """Versions of vinelpr and its dependencies, torch threads and devices, as strings."""
     import numpy
     import torch
-
-    from vinelpr import __version__
 
     info = {
         "vinelpr": __version__,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vinelpr.experiments.compute import backbone_costs, head_costs, sample_scans
 from vinelpr.experiments.paper import paper_value
 from vinelpr.experiments.spec import ExperimentSpec
 from vinelpr.experiments.tables import Cell, Figure, ResultTable, ValueTable
@@ -414,7 +415,6 @@ def final(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
 
 def compute(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
     """Parameters, MACs and CPU latency of the backbones and re-ranking heads."""
-    from vinelpr.experiments.compute import backbone_costs, head_costs, sample_scans
 
     result = ExperimentResult(spec)
     sensor = spec.sensors[0]

@@ -4,7 +4,7 @@
 2. print the dataset summary;
 3. fuse every Livox/Velodyne pair (Livox below 10 m, Velodyne beyond) with pictures;
 4. train MinkUNeXt-VINE on Livox, Velodyne and the fused cloud, and a (q, d)
-   re-ranking head for each (the ``demo`` experiment of ``configs/experiments``);
+   re-ranking head for each (the ``demo`` experiment of the experiment specifications);
 5. evaluate run2 against run1 + run3 per campaign, without and with re-ranking;
 6. print the sensor x re-ranking table, which epoch each model kept, and where the
    report is;
@@ -31,13 +31,16 @@ from vinelpr.datasets import format_summary, load_dataset, summarize
 from vinelpr.experiments.catalog import inputs_label
 from vinelpr.experiments.report import format_result_table
 from vinelpr.experiments.reproduce import ReproduceResult, reproduce, shown_path
-from vinelpr.experiments.spec import load_common, load_experiment
+from vinelpr.experiments.spec import PACKAGED_CONFIGS, load_common, load_experiment
 from vinelpr.experiments.tables import ResultTable
 from vinelpr.experiments.workspace import Workspace
 from vinelpr.localize import build_map
 from vinelpr.training.logbook import kept_epoch
 from vinelpr.training.runs import head_stem
 from vinelpr.utils import atomic_write_text, set_num_threads
+
+#: The training configuration the walkthrough retrains with.
+DEMO_CONFIG = "minkunext_vine_demo.yaml"
 
 __all__ = ["DEMO_SENSORS", "DemoResult", "demo_table", "link_readable_names", "run_demo"]
 
@@ -244,13 +247,15 @@ def _next_commands(
     head = head_stem(DEMO_HEAD_INPUTS)
     default_data = Path("runs/demo/data").resolve()
     retrain = "" if data.resolve() == default_data else f" --set data.root={shown_path(data)}"
+    config = Path("configs") / DEMO_CONFIG  # a checkout's copy, else the packaged one
+    config = config if config.is_file() else PACKAGED_CONFIGS / DEMO_CONFIG
     return [
         f"vinelpr evaluate {shown_path(out)} --sensor fused",
         f"vinelpr evaluate {shown_path(out)} --sensor fused --rerank {fused}/{head}.pt",
         f"vinelpr rerank train {fused} --inputs q,d,q-d",
         f"vinelpr map info {shown_path(bundle)}",
         f"vinelpr localize {shown_path(bundle)} --source {shown_path(run)} --out {results_csv}",
-        f"vinelpr train --config configs/minkunext_vine_demo.yaml{retrain}",
+        f"vinelpr train --config {shown_path(config)}{retrain}",
     ]
 
 

@@ -24,6 +24,7 @@ from vinelpr.experiments.catalog import ExperimentResult, run_experiment
 from vinelpr.experiments.report import write_report
 from vinelpr.experiments.spec import SUITE, ExperimentSpec, load_common, load_experiment
 from vinelpr.experiments.workspace import Workspace
+from vinelpr.utils import set_num_threads
 
 __all__ = ["ReproduceResult", "reproduce", "shown_path"]
 
@@ -164,7 +165,6 @@ def reproduce(
     ``started``: the ``time.perf_counter()`` at which the caller's work began (the run
     time then includes what it did in the workspace before, e.g. the demo's fusion).
     """
-    from vinelpr.utils import set_num_threads
 
     start = time.perf_counter() if started is None else started
     set_num_threads(threads)

@@ -86,7 +86,7 @@ class SimulateSpec(StrictModel):
 
 class RerankSettings(StrictModel):
     """How re-ranking heads are trained (METHOD.md section 5; see
-    :func:`vinelpr.experiments.evaluate.train_run_rerank_head`)."""
+    :func:`vinelpr.training.runs.train_run_rerank_head`)."""
 
     steps: int = Field(3000, ge=1)
     k: int = Field(25, ge=1)

@@ -41,6 +41,7 @@ from vinelpr.io import read_cloud
 from vinelpr.io.arrays import load_npz
 from vinelpr.locking import lock_folder
 from vinelpr.utils import atomic_path, atomic_write_text
+from vinelpr.viz.clouds import plot_fused_cloud
 
 __all__ = ["FUSED_SENSOR", "FuseReport", "fuse_dataset", "relative_extrinsic"]
 
@@ -184,7 +185,6 @@ def _copy_metadata(layout: Layout, root: Path, out: Path, runs: Iterable[RunId])
 
 
 def _write_pictures(tasks: list[_PairTask], out_root: Path, config: FusionConfig) -> None:
-    from vinelpr.viz.clouds import plot_fused_cloud
 
     first_per_stage: dict[str, _PairTask] = {}
     for task in tasks:

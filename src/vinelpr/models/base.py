@@ -10,6 +10,7 @@ from torch import nn
 
 from vinelpr.config import PreprocessConfig, StrictModel
 from vinelpr.preprocess.backbone import ModelInputConfig
+from vinelpr.sparse import BatchNorm, Conv3d
 
 __all__ = ["DescriptorModel", "ModelConfig", "SparseModelConfig", "kaiming_init_sparse"]
 
@@ -76,7 +77,6 @@ class DescriptorModel(nn.Module):
 def kaiming_init_sparse(module: nn.Module) -> None:
     """Initialise as the MinkowskiEngine ResNet/U-Net examples do: sparse (non-transposed)
     convolution kernels ~ N(0, 2 / (C_out * K)), BatchNorm weight 1 and bias 0."""
-    from vinelpr.sparse import BatchNorm, Conv3d
 
     for m in module.modules():
         if isinstance(m, Conv3d):

@@ -21,6 +21,9 @@ import numpy as np
 
 from vinelpr.errors import NonFiniteError, VinelprError
 from vinelpr.finite import require_finite_rows
+from vinelpr.io import read_cloud
+from vinelpr.models.batch import batch_to, collate_inputs
+from vinelpr.preprocess.backbone import preprocess_cloud
 
 if TYPE_CHECKING:
     import torch
@@ -188,8 +191,6 @@ class ModelDescriber:
         """Descriptors of already preprocessed :class:`ModelInput` items."""
         import torch
 
-        from vinelpr.models.batch import batch_to, collate_inputs
-
         was_training = self.model.training
         self.model.eval()
         out: list[np.ndarray] = []
@@ -210,7 +211,6 @@ class ModelDescriber:
 
     def describe_clouds(self, clouds: Iterable[np.ndarray]) -> np.ndarray:
         """Descriptors (N, D) of raw metric clouds."""
-        from vinelpr.preprocess.backbone import preprocess_cloud
 
         cfg = self.input_config
         return self.describe_inputs(preprocess_cloud(c, cfg) for c in clouds)
@@ -242,8 +242,6 @@ def describe_manifest(
     from tqdm.auto import tqdm
 
     if reader is None:
-        from vinelpr.io import read_cloud
-
         reader = read_cloud
     names = manifest.column("path")
     paths = tqdm(names, desc="describe", unit="scan", disable=not progress)

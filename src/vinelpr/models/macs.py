@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from vinelpr.sparse import Conv3d, ConvTranspose3d, KernelMap, ParentMap, SparseTensor
+from vinelpr.sparse.kernel_map import build_kernel_map, build_parent_map
 
 __all__ = ["LayerMacs", "MacReport", "count_macs"]
 
@@ -87,7 +88,6 @@ def _sparse_conv_pairs(module: nn.Module, args: tuple, kwargs: dict, output: Any
             return _map_pairs(
                 output.manager.kernel_map(output.stride, x.stride, module.kernel_size)
             )
-        from vinelpr.sparse.kernel_map import build_kernel_map, build_parent_map
 
         if module.kernel_size == module.stride and module.kernel_size % 2 == 0:
             pmap = build_parent_map(target.coords, output.stride, module.stride, x.coords)[0]

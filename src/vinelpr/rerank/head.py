@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from vinelpr.rerank.blend import blended_scores
 from vinelpr.retrieval.errors import RetrievalError
 
 __all__ = ["DEFAULT_HIDDEN", "INPUT_NAMES", "HeadComplexity", "RerankHead", "canonical_inputs"]
@@ -122,8 +123,6 @@ class RerankHead(nn.Module):
         is set (the retrieval-nearest candidate keeps its probability)."""
         logits = self.candidate_logits(queries, candidates)
         if self.blend_weight > 0:
-            from vinelpr.rerank.blend import blended_scores
-
             distances = np.linalg.norm(
                 np.asarray(candidates, np.float64) - np.asarray(queries, np.float64)[:, None, :],
                 axis=-1,

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from vinelpr.datasets.splits import zone_mask
 from vinelpr.retrieval.errors import RetrievalError
 
 if TYPE_CHECKING:
@@ -56,7 +57,6 @@ def head_queries(
     r}``, stored with the checkpoint); None when the backbone trained without them, in
     which case ``held_out`` is impossible and ``train`` has no validation queries.
     """
-    from vinelpr.datasets.splits import zone_mask
 
     if source not in MINING_SOURCES:
         raise RetrievalError(f"unknown mining source {source!r}; use one of {MINING_SOURCES}")

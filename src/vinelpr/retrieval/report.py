@@ -9,6 +9,8 @@ from typing import Any
 
 from vinelpr.retrieval.results import EvaluationResult
 from vinelpr.utils import atomic_write_text
+from vinelpr.viz.recall import plot_evaluation_recall
+from vinelpr.viz.trajectory import plot_pair_trajectory
 
 __all__ = ["manifest_zone", "save_evaluation"]
 
@@ -46,9 +48,6 @@ def save_evaluation(
         "table": atomic_write_text(folder / "table.txt", result.table() + "\n"),
     }
     if plots:
-        from vinelpr.viz.recall import plot_evaluation_recall
-        from vinelpr.viz.trajectory import plot_pair_trajectory
-
         written["recall"] = plot_evaluation_recall(
             result, folder / "recall.png", sensor=sensor, subject=subject
         )

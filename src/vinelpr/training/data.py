@@ -32,6 +32,7 @@ from vinelpr.datasets.splits import (
     zone_split,
 )
 from vinelpr.errors import ConfigError, DatasetError, VinelprError
+from vinelpr.io import read_cloud
 from vinelpr.preprocess.backbone import (
     ModelInput,
     ModelInputConfig,
@@ -56,7 +57,6 @@ Reader = Callable[[str], np.ndarray]
 
 
 def _default_reader(path: str) -> np.ndarray:
-    from vinelpr.io import read_cloud
 
     return read_cloud(path)
 

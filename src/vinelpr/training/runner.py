@@ -20,6 +20,8 @@ from torch import nn
 from vinelpr.config import PreprocessConfig, config_to_dict, save_config
 from vinelpr.errors import ConfigError
 from vinelpr.locking import lock_folder
+from vinelpr.losses import build_loss
+from vinelpr.models import build_model
 from vinelpr.models.describe import DescriptorSpec
 from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.training.augment import Augmenter
@@ -75,7 +77,6 @@ RESUMABLE_CHANGES: frozenset[str] = frozenset(
 
 def build_training_model(config: TrainingRunConfig) -> nn.Module:
     """The configured backbone (initialised from ``run.seed``)."""
-    from vinelpr.models import build_model
 
     torch.manual_seed(config.run.seed)
     try:
@@ -105,7 +106,6 @@ def descriptor_spec(config: LossConfig) -> DescriptorSpec:
 
 def build_training_loss(config: LossConfig, descriptor_dim: int) -> nn.Module:
     """The configured loss; Matryoshka prefixes must fit the descriptor."""
-    from vinelpr.losses import build_loss
 
     if config.matryoshka.enabled:
         dims, weights = config.matryoshka.dims, config.matryoshka.weights

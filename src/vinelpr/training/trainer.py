@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from vinelpr.errors import NonFiniteError
+from vinelpr.models import batch_to, collate_inputs
 from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.training.augment import Augmenter
 from vinelpr.training.checkpoint import (
@@ -99,7 +100,6 @@ class Trainer:
     # -- one batch ---------------------------------------------------------------------
     def _inputs(self, batch: np.ndarray, epoch: int, number: int) -> tuple[list[Any], list[int]]:
         """This rank's collated chunks of global batch ``number`` and every rank's share."""
-        from vinelpr.models import batch_to, collate_inputs
 
         world = self.context.world_size
         shares = [rank_share(batch, r, world) for r in range(world)]

@@ -18,7 +18,9 @@ from torch import nn
 from vinelpr.datasets import Manifest
 from vinelpr.datasets.manifest import SEQUENCE_COLUMNS
 from vinelpr.finite import require_finite_rows
+from vinelpr.models import batch_to, collate_inputs
 from vinelpr.preprocess.backbone import ModelInput
+from vinelpr.retrieval import recall_at_n
 
 __all__ = ["ValidationResult", "describe_inputs", "validation_recall"]
 
@@ -47,7 +49,6 @@ def describe_inputs(
 ) -> np.ndarray:
     """Descriptors (count, D) of ``inputs(0..count-1)``, model in eval mode, no gradient;
     the model's mode is restored afterwards."""
-    from vinelpr.models import batch_to, collate_inputs
 
     was_training = model.training
     model.eval()
@@ -72,7 +73,6 @@ def validation_recall(
     by: Sequence[str] = SEQUENCE_COLUMNS,
 ) -> ValidationResult:
     """Leave-one-sequence-out Recall@1 and Recall@1% of ``descriptors`` (manifest rows)."""
-    from vinelpr.retrieval import recall_at_n
 
     ids, keys = manifest.group_ids(tuple(by))
     xy = manifest.positions()
