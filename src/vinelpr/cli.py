@@ -74,6 +74,12 @@ def _layout_names() -> tuple[str, ...]:
     return LAYOUT_NAMES
 
 
+def _preset_names() -> tuple[str, ...]:
+    from vinelpr.sim.presets import PRESETS
+
+    return tuple(PRESETS)
+
+
 def _friendly_errors(func: F) -> F:
     """Turn bad input into one ``error:`` line and exit status 1.
 
@@ -180,7 +186,7 @@ def dataset_summary(
 @main.command()
 @click.option(
     "--preset",
-    type=click.Choice(["tiny", "demo", "tempo-vine", "blt"]),
+    type=_RegistryChoice(_preset_names),
     default="tiny",
     show_default=True,
 )
