@@ -35,6 +35,7 @@ from vinelpr.fusion import fuse_livox_velodyne
 from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle
 from vinelpr.localize.latency import StageLatency, stopwatch
 from vinelpr.models import DescriptorSpec, ModelDescriber
+from vinelpr.models.fold import fold_batchnorm
 from vinelpr.preprocess.backbone import ModelInputConfig, preprocess_cloud
 from vinelpr.retrieval import IndexConfig, build_index, rerank_search
 from vinelpr.sparse.workers import set_product_workers
@@ -172,9 +173,11 @@ class Localizer:
         top_k: int = DEFAULT_TOP_K,
         index: IndexConfig | str | None = None,
     ) -> Localizer:
-        """A localizer of an in-memory bundle."""
+        """A localizer of an in-memory bundle (its model with BatchNorm folded into the
+        convolutions, :func:`~vinelpr.models.fold.fold_batchnorm`)."""
+        model, _ = fold_batchnorm(bundle.build_model(device))
         describer = ModelDescriber(
-            bundle.build_model(device),
+            model,
             ModelInputConfig.model_validate(bundle.input_config),
             batch_size=1,
             device=device,

@@ -36,6 +36,9 @@ def conv_bn_relu(c_in: int, c_out: int, kernel_size: int, stride: int = 1) -> nn
 class TransposedBNReLU(nn.Module):
     """k2 s2 transposed convolution onto the parent coordinates + BatchNorm + ReLU."""
 
+    #: (convolution, BatchNorm) pairs applied one right after the other (see models.fold)
+    FOLDABLE = (("conv", "bn"),)
+
     def __init__(self, c_in: int, c_out: int) -> None:
         super().__init__()
         self.conv = ConvTranspose3d(c_in, c_out, kernel_size=2, stride=2)
@@ -108,6 +111,8 @@ class ECA(nn.Module):
 class ECABasicBlock(nn.Module):
     """ResNet basic block (two k3 convolutions with BatchNorm) with ECA applied after the
     second BatchNorm, before the residual sum (MinkLoc3Dv2)."""
+
+    FOLDABLE = (("conv1", "bn1"), ("conv2", "bn2"))
 
     def __init__(self, c_in: int, planes: int) -> None:
         super().__init__()
