@@ -74,16 +74,15 @@ def load_dataset(
     """
     if layout == "auto":
         layout = detect_layout(root)
-    elif layout != MANIFEST:
-        layout = get_layout(layout).name
-        if not Path(root).exists():
-            raise DatasetError(f"dataset root {root} does not exist")
     if layout == MANIFEST:
         if options:
             raise DatasetError(f"options {sorted(options)} do not apply to a manifest CSV")
         manifest, report = Manifest.from_csv(root), LoadReport(root=str(root), layout=layout)
     else:
         reader = get_layout(layout)
+        layout = reader.name
+        if not Path(root).exists():
+            raise DatasetError(f"dataset root {root} does not exist")
         unknown = sorted(set(options) - set(reader.read_options))
         if unknown:
             accepted = list(reader.read_options)

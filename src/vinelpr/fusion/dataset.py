@@ -185,7 +185,6 @@ def _copy_metadata(layout: Layout, root: Path, out: Path, runs: Iterable[RunId])
 
 
 def _write_pictures(tasks: list[_PairTask], out_root: Path, config: FusionConfig) -> None:
-
     first_per_stage: dict[str, _PairTask] = {}
     for task in tasks:
         first_per_stage.setdefault(task.stage, task)

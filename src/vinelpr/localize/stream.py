@@ -136,7 +136,6 @@ def _run_frames(
     max_gap: float,
     report: StreamReport,
 ) -> list[ScanFrame]:
-
     def scans(sensor: str) -> tuple[np.ndarray, list[str], np.ndarray]:
         found = layout.run_scans(run, sensor, zone=zone, max_gap=max_gap)
         if not len(found[0]):
@@ -198,6 +197,17 @@ def _single_run(path: Path) -> tuple[Layout, RunFolder] | None:
     return None
 
 
+def _dataset_layout(path: Path) -> Layout:
+    """The layout of the dataset ``path``, or an error naming every source kind."""
+    try:
+        return detect(path)
+    except DatasetError:
+        expected = ", ".join(layout.title for layout in LAYOUTS.values())
+        raise DatasetError(
+            f"{path}: not a dataset ({expected}), one of its run folders, or a ROS bag"
+        ) from None
+
+
 def open_stream(
     source: str | Path,
     sensors: Sequence[str],
@@ -234,19 +244,13 @@ def open_stream(
         )
         report.notes += imported.warnings
         layout = get_layout("tempo_vine")
-        run_list = [
-            (r, path.name) for r in layout.runs(workdir.name) if r.folder == imported.run_dir
-        ]
+        bag_run = layout.open_run(imported.run_dir)
+        run_list = [] if bag_run is None else [(bag_run, path.name)]
     elif (single := _single_run(path)) is not None:
         layout, run_list = single[0], [(single[1], path.name)]
-    elif any(layout.detect(path) for layout in LAYOUTS.values()):
-        layout = detect(path)
-        run_list = [(r, r.id.label) for r in _dataset_runs(layout, path, runs, campaigns, sites)]
     else:
-        expected = ", ".join(layout.title for layout in LAYOUTS.values())
-        raise DatasetError(
-            f"{path}: not a dataset ({expected}), one of its run folders, or a ROS bag"
-        )
+        layout = _dataset_layout(path)
+        run_list = [(r, r.id.label) for r in _dataset_runs(layout, path, runs, campaigns, sites)]
     frames: list[ScanFrame] = []
     try:
         for run, label in run_list:

@@ -194,7 +194,7 @@ def import_bag(
     run_dir = LAYOUT.run_folder(out_root, run)
     folders = {sensor: LAYOUT.scan_folder(out_root, run, sensor) for sensor in lidar_topics}
     paths = resolve_bag_paths(bag_paths)
-    _refuse_existing(run_dir, append, force)
+    _refuse_existing(out_root, run, append, force)
 
     with open_bags(paths) as reader:
         topics = reader.topics
@@ -254,7 +254,7 @@ def _stage_and_commit(
     (locked meanwhile); a failure discards the staging folder and names what was lost."""
     run_dir = report.run_dir
     with lock_folder(run_dir, "run", force=force):
-        _refuse_existing(run_dir, append, force)
+        _refuse_existing(out_root, run, append, force)
         staging = Path(tempfile.mkdtemp(prefix=".vinelpr-import-", dir=_mkdirs(out_root)))
         try:
             importer = _Importer(
@@ -297,14 +297,21 @@ def _visible(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if not p.name.startswith("."))
 
 
-def _refuse_existing(run_dir: Path, append: bool, force: bool) -> None:
+def _sensor_folders(root: str | os.PathLike[str], run: RunId) -> dict[str, Path]:
+    """Sensor -> scan folder of ``run`` as it stands in ``root`` (none before an import)."""
+    found = LAYOUT.open_run(LAYOUT.run_folder(root, run))
+    return found.sensors if found is not None else {}
+
+
+def _refuse_existing(
+    out_root: str | os.PathLike[str], run: RunId, append: bool, force: bool
+) -> None:
     """A run folder that already holds data is only written with ``append`` or ``force``."""
-    content = _visible(run_dir)
-    if not content or append or force:
+    run_dir = LAYOUT.run_folder(out_root, run)
+    if not _visible(run_dir) or append or force:
         return
-    existing = [r for r in LAYOUT.runs(run_dir.parents[2]) if r.folder == run_dir]
-    scans = sum(len(_visible(folder)) for r in existing for folder in r.sensors.values())
-    gps = " and a gps.csv" if any(r.gps is not None and r.gps.is_file() for r in existing) else ""
+    scans = sum(len(_visible(folder)) for folder in _sensor_folders(out_root, run).values())
+    gps = " and a gps.csv" if LAYOUT.gps_file(out_root, run).is_file() else ""
     raise BagImportError(
         f"{run_dir} already holds an import ({scans} scans{gps}); pass --append to add this "
         "bag's scans and GPS fixes to it, --force to replace it, or choose another --run"
@@ -378,9 +385,9 @@ def _commit(staging: Path, out_root: Path, run: RunId, append: bool) -> None:
 
 
 def _append(staging: Path, out_root: Path, run: RunId) -> None:
-    (staged,) = [r for r in LAYOUT.runs(staging) if r.id == run]
+    staged = _sensor_folders(staging, run)
     run_dir = LAYOUT.run_folder(out_root, run)
-    for sensor, folder in staged.sensors.items():
+    for sensor, folder in staged.items():
         old = _time_range(_scan_stamps(LAYOUT.scan_folder(out_root, run, sensor)))
         new = _time_range(_scan_stamps(folder))
         if _overlap(old, new):
@@ -405,7 +412,7 @@ def _append(staging: Path, out_root: Path, run: RunId) -> None:
         ]
         order = np.argsort(merged[0], kind="stable")
         merged = [column[order] for column in merged]
-    for sensor, folder in staged.sensors.items():
+    for sensor, folder in staged.items():
         target = LAYOUT.scan_folder(out_root, run, sensor)
         target.mkdir(parents=True, exist_ok=True)
         for scan in _visible(folder):

@@ -177,10 +177,6 @@ class Layout(ABC):
         """The key of ``run`` in ``campaigns.yaml``."""
         return run.campaign
 
-    def campaign_file(self, root: str | os.PathLike[str]) -> Path:
-        """Where :meth:`write_campaigns` puts the campaign table."""
-        return Path(root) / CAMPAIGNS_FILE
-
     def run_metadata(self, root: str | os.PathLike[str], run: RunId) -> list[Path]:
         """Files besides scans that ``run`` needs to load (its GPS or pose file)."""
         gps = self.gps_file(root, run)
