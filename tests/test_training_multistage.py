@@ -66,6 +66,24 @@ def test_multistage_equals_one_pass_over_the_whole_batch() -> None:
     assert staged.stats["active_fraction"] == single.stats["active_fraction"]
 
 
+def test_a_batch_in_one_chunk_takes_a_single_pass() -> None:
+    """Multistage on one chunk would forward it twice for the same gradient."""
+    torch.manual_seed(2)
+    model = Toy().double()
+    forwards = []
+    model.net.register_forward_hook(lambda *_: forwards.append(1))
+    x = torch.randn(10, 5, dtype=torch.float64)
+    pos, neg = _masks(10)
+    compute_gradients(model, [{"x": x}], _loss(), pos, neg, multistage=False)
+    expected = _grads(model)
+    model.zero_grad()
+    forwards.clear()
+    compute_gradients(model, [{"x": x}], _loss(), pos, neg, multistage=True)
+    assert len(forwards) == 1
+    for a, b in zip(_grads(model), expected, strict=True):
+        assert torch.equal(a, b)
+
+
 def test_multistage_replays_dropout_masks() -> None:
     torch.manual_seed(1)
     model = Toy(dropout=0.5).double().train()

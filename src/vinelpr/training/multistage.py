@@ -94,7 +94,8 @@ def compute_gradients(
     gathered over processes in rank order (``share_sizes[r]`` rows from rank r), form
     the batch the masks (B, B) describe. Under ``DistributedDataParallel`` the gradient
     is synchronised once, after the last chunk. Without multistage, every chunk is
-    forwarded with gradients at once (under DDP: a single chunk).
+    forwarded with gradients at once (under DDP: a single chunk). A batch that fits in
+    one chunk takes that single pass too: its gradient is the same, for a third less work.
     """
     context = context or DistContext()
     device = context.device
@@ -105,7 +106,7 @@ def compute_gradients(
     if distributed and share_sizes is None:
         raise ValueError("distributed gradients need every rank's share size")
 
-    if not multistage:
+    if not multistage or len(chunks) == 1:
         if distributed and len(chunks) != 1 and hasattr(model, "no_sync"):
             raise ValueError("a single pass under DistributedDataParallel takes one chunk")
         local = torch.cat([model(chunk)["global"] for chunk in chunks])
