@@ -12,6 +12,7 @@ from vinelpr.preprocess import EmptyCloudError
 from vinelpr.preprocess.backbone import (
     ModelInput,
     ModelInputConfig,
+    _content_seed,
     normalize_cloud,
     preprocess_cloud,
     sample_fixed_size,
@@ -51,6 +52,45 @@ def test_sparse_input_matches_brute_force_quantisation() -> None:
     np.testing.assert_array_equal(result.feats, np.ones((len(expected), 1), np.float32))
     # 0.01 normalised units = 0.6 m: the extent of the normalised cloud is about 2 units.
     assert np.abs(result.coords).max() <= 101
+
+
+def test_extent_scaling_hand_example() -> None:
+    """The benchmark normalisation: centred, then divided by the largest |coordinate|."""
+    points = np.array([[10, 0, 0], [20, 4, 3], [30, -4, 0], [150, 0, 0]], np.float32)
+    out = normalize_cloud(points, max_range=100.0, scaling="extent")
+    # 150 m is cut; the mean of the rest is (20, 0, 1); the largest |offset| is 10 (x).
+    np.testing.assert_allclose(
+        out, [[-1.0, 0.0, -0.1], [0.0, 0.4, 0.2], [1.0, -0.4, -0.1]], atol=1e-6
+    )
+    assert np.abs(out).max() == pytest.approx(1.0)
+    single = normalize_cloud(points[:1], max_range=100.0, scaling="extent")
+    np.testing.assert_array_equal(single, [[0.0, 0.0, 0.0]])  # no extent: no division by 0
+
+
+def test_benchmark_input_samples_then_quantises_in_the_unit_box() -> None:
+    """sample_points takes the same points of a scan every time, before centring, and
+    the training path (normalise, then quantise) gives exactly the evaluation input."""
+    from vinelpr.training.data import input_from_normalized, normalized_cloud
+
+    points = vineyard_like(9000)
+    cloud = PreprocessConfig(max_range=100.0, scaling="extent", sample_points=4096)
+    config = ModelInputConfig(cloud=cloud)
+    result = preprocess_cloud(points, config)
+    again = preprocess_cloud(points, config)
+    np.testing.assert_array_equal(result.coords, again.coords)
+    normalized = normalized_cloud(points, config)
+    assert normalized.shape == (4096, 3)
+    assert np.abs(normalized).max() == pytest.approx(1.0)
+    # by hand: the 100 m cut, 4096 rows drawn with the scan's content seed, one centring
+    # and the largest |coordinate| as the scale
+    kept = points[np.hypot(points[:, 0], points[:, 1]) < 100.0, :3]
+    sampled = sample_fixed_size(kept, 4096, _content_seed(kept)).astype(np.float64)
+    centred = sampled - sampled.mean(axis=0)
+    np.testing.assert_allclose(normalized, centred / np.abs(centred).max(), atol=1e-6)
+    training = input_from_normalized(normalized, config)
+    np.testing.assert_array_equal(training.coords, result.coords)
+    assert len(result.coords) <= 4096
+    assert np.abs(result.coords).max() <= 100  # floor(+-1 / 0.01)
 
 
 def test_intensity_feature_is_the_voxel_mean() -> None:

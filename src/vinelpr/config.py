@@ -197,10 +197,24 @@ class FusionConfig(StrictModel):
 
 
 class PreprocessConfig(StrictModel):
-    """Backbone input preprocessing (METHOD.md section 2)."""
+    """Backbone input preprocessing (METHOD.md section 2).
+
+    The defaults are MinkUNeXt-VINE's: a 60 m crop divided by 60, 0.01 voxels (0.6 m).
+    ``scaling="extent"`` with ``sample_points=4096`` is the point-cloud benchmark input
+    the baselines were published with: a fixed number of points, centred and scaled
+    into [-1, 1] by each cloud's own extent.
+    """
 
     max_range: float = Field(60.0, gt=0.0, le=MAX_RANGE_M)
     scale: float = Field(60.0, gt=0.0, le=MAX_RANGE_M)
+    scaling: Literal["fixed", "extent"] = Field(
+        "fixed",
+        description="fixed: divide by scale; extent: by the cloud's largest |coordinate| "
+        "after centring, so that it fills [-1, 1]",
+    )
+    sample_points: int | None = Field(
+        None, ge=1, description="sample exactly this many points first; null keeps every point"
+    )
     quantization: float = Field(0.01, ge=1e-5, le=1.0, description="voxel size in normalised units")
     use_intensity: bool = False
 

@@ -7,6 +7,16 @@ data:
   root: data/tempo-vine
 selection:
   sensor: livox
+# The input the baselines were published with (the point-cloud benchmark's): 4,096
+# points of the scan, centred and scaled into [-1, 1] by the cloud's own extent, quantised
+# with voxel size 0.01.
+# Unlike the benchmark's submaps the ground is kept. MinkUNeXt-VINE keeps its 60 m crop
+# and 0.6 m voxels (METHOD.md section 2).
+preprocess:
+  max_range: 100.0
+  scaling: extent
+  sample_points: 4096
+  quantization: 0.01
 model:
   name: minkunext
 loss:

@@ -3,9 +3,10 @@
 Three kinds of model input come out of one raw cloud:
 
 - ``sparse`` (MinkUNeXt-VINE, MinkUNeXt, MinkLoc3Dv2): keep horizontal range below
-  ``max_range``, subtract the mean, divide by ``scale``, quantise with voxel size
-  ``quantization`` in normalised units -> unique integer voxel coordinates plus a
-  feature per voxel (1, or the mean intensity / 255 when ``use_intensity``);
+  ``max_range`` (optionally sample ``sample_points`` points), subtract the mean, divide
+  by ``scale`` (or by the cloud's extent), quantise with voxel size ``quantization`` in
+  normalised units -> unique integer voxel coordinates plus a feature per voxel (1, or
+  the mean intensity / 255 when ``use_intensity``);
 - ``points`` (PointNetVLAD): the normalised cloud sampled to exactly
   ``num_points`` points;
 - ``scancontext``: the metric cloud downsampled on a ``downsample`` metre grid.
@@ -28,6 +29,7 @@ __all__ = [
     "ModelInput",
     "ModelInputConfig",
     "normalize_cloud",
+    "normalize_with",
     "preprocess_cloud",
     "quantize_normalized",
     "sample_fixed_size",
@@ -68,9 +70,19 @@ class ModelInput:
         return cls(kind, arrays.get("coords"), arrays.get("feats"), arrays.get("points"))
 
 
-def normalize_cloud(points: np.ndarray, max_range: float = 60.0, scale: float = 60.0) -> np.ndarray:
+def normalize_cloud(
+    points: np.ndarray,
+    max_range: float = 60.0,
+    scale: float = 60.0,
+    *,
+    scaling: Literal["fixed", "extent"] = "fixed",
+    sample_points: int | None = None,
+) -> np.ndarray:
     """Keep horizontal range < ``max_range``, subtract the mean xyz, divide by ``scale``.
 
+    ``scaling="extent"`` divides by the largest absolute centred coordinate instead, so
+    that the cloud fills [-1, 1]. ``sample_points`` first samples exactly that many
+    points (seeded by the cloud's content, so a scan always gives the same sample).
     Extra columns (intensity) are passed through unchanged. Raises
     :class:`EmptyCloudError` when no point is left.
     """
@@ -79,9 +91,26 @@ def normalize_cloud(points: np.ndarray, max_range: float = 60.0, scale: float = 
     if not keep.any():
         raise EmptyCloudError(f"no point within {max_range} m horizontal range")
     kept = array[keep].copy()
+    if sample_points is not None:
+        kept = sample_fixed_size(kept, sample_points, _content_seed(kept))
     xyz = kept[:, :3].astype(np.float64)
-    kept[:, :3] = (xyz - xyz.mean(axis=0)) / scale
+    centred = xyz - xyz.mean(axis=0)
+    if scaling == "extent":
+        extent = float(np.abs(centred).max())
+        scale = extent if extent > 0 else 1.0
+    kept[:, :3] = centred / scale
     return kept
+
+
+def normalize_with(points: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """:func:`normalize_cloud` with the settings of a ``preprocess`` section."""
+    return normalize_cloud(
+        points,
+        config.max_range,
+        config.scale,
+        scaling=config.scaling,
+        sample_points=config.sample_points,
+    )
 
 
 def quantize_normalized(
@@ -128,7 +157,7 @@ def preprocess_cloud(points: np.ndarray, config: ModelInputConfig | None = None)
     )
     if config.kind == "scancontext":
         return ModelInput("scancontext", points=voxel_downsample(cleaned[:, :3], config.downsample))
-    normalized = normalize_cloud(cleaned, config.cloud.max_range, config.cloud.scale)
+    normalized = normalize_with(cleaned, config.cloud)
     if config.kind == "points":
         sampled = sample_fixed_size(normalized[:, :3], config.num_points, _content_seed(cleaned))
         return ModelInput("points", points=sampled.astype(np.float32))

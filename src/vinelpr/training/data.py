@@ -36,7 +36,7 @@ from vinelpr.io import read_cloud
 from vinelpr.preprocess.backbone import (
     ModelInput,
     ModelInputConfig,
-    normalize_cloud,
+    normalize_with,
     preprocess_cloud,
     quantize_normalized,
     sample_fixed_size,
@@ -67,7 +67,7 @@ def normalized_cloud(points: np.ndarray, config: ModelInputConfig) -> np.ndarray
         points, min_range=config.min_range, max_range=config.cloud.max_range, name="cloud"
     )
     columns = 4 if config.cloud.use_intensity and cleaned.shape[1] > 3 else 3
-    normalized = normalize_cloud(cleaned[:, :columns], config.cloud.max_range, config.cloud.scale)
+    normalized = normalize_with(cleaned[:, :columns], config.cloud)
     return normalized.astype(np.float32)
 
 

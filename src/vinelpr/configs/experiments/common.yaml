@@ -4,7 +4,8 @@
 # base configuration, for every method (`train`) and per method (`methods`).
 #   full: the paper's settings (200 epochs, batches of 2048, the full networks): a GPU.
 #   demo: narrow networks and a few epochs, so every experiment fits a laptop CPU; every
-#         learned method gives a 64-d descriptor, so the comparison is at equal size.
+#         learned method gives a 64-d descriptor, so the comparison is at equal size;
+#         a batch (at most 64 clouds) is one chunk, so it takes a single pass.
 #   tiny: the smoke test (one epoch of very small networks), seconds per model.
 methods:
   minkunext_vine: {label: MinkUNeXt-VINE, config: ../minkunext_vine_fused.yaml}
@@ -32,7 +33,7 @@ scales:
       - train.epochs=3
       - train.batch_size=32
       - train.batch_size_limit=64
-      - train.chunk_size=16
+      - train.chunk_size=64
       - train.milestones=[2]
       - validation.zones=2
       - validation.zone_radius=10.0
