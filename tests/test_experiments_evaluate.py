@@ -90,6 +90,19 @@ def test_evaluate_rerank_and_evaluate_again(trained_run: Path, tmp_path: Path) -
     assert "rr R@1" in reranked.output
 
 
+def test_transductive_diagnostic_cli_splits_every_query(trained_run: Path) -> None:
+    from vinelpr.experiments.evaluate import transductive_run
+
+    result = CliRunner().invoke(main, ["rerank", "transductive", str(trained_run), "--steps", "20"])
+    assert result.exit_code == 0, result.output
+    assert "campaign 05:" in result.output and "held out (disjoint zones)" in result.output
+    [(name, figures)] = transductive_run(trained_run, steps=20, echo=lambda _: None)
+    queries = len(load_scans(load_run(trained_run).config).where(run="run2"))
+    assert name == "campaign 05"
+    assert figures.fitted_queries + figures.held_queries + figures.dropped_queries == queries
+    assert f"{figures.retrieval_held:.2f}" in result.output  # same seed, same figures
+
+
 def test_descriptors_are_cached_and_match_a_fresh_pass(trained_run: Path) -> None:
     loaded = load_run(trained_run)
     manifest = load_scans(loaded.config).where(run="run2")

@@ -730,6 +730,47 @@ def rerank_train(
     )
 
 
+@rerank.command("transductive")
+@click.argument("run", metavar="RUN_OR_CHECKPOINT", type=click.Path(path_type=Path))
+@data_option
+@sensor_option
+@click.option("--inputs", default="q,d", show_default=True, help="Head inputs.")
+@click.option("--k", type=int, default=25, show_default=True, help="Candidates per query.")
+@click.option("--steps", type=int, default=3000, show_default=True, help="Adam steps at most.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@device_option
+@_friendly_errors
+def rerank_transductive(
+    run: Path,
+    data_root: Path | None,
+    sensor: str | None,
+    inputs: str,
+    k: int,
+    steps: int,
+    seed: int,
+    device: str,
+) -> None:
+    """Diagnostic: fit a head on half of the evaluated queries (their ground truth used)
+    and score it on that half and on the other, disjoint half.
+
+    One reading of the paper's "trained in inference time". `vinelpr evaluate` never
+    does this; a gain on the fitted half that the held-out half does not share is
+    fitting, not re-ranking."""
+    from vinelpr.experiments.evaluate import transductive_run
+
+    transductive_run(
+        run,
+        data_root=data_root,
+        sensor=sensor,
+        inputs=_split_list(inputs) or ["q", "d"],
+        k=k,
+        steps=steps,
+        seed=seed,
+        device=device,
+        echo=click.echo,
+    )
+
+
 cache_dir_option = click.option(
     "--dir",
     "cache_dir",

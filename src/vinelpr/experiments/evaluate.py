@@ -29,7 +29,8 @@ from vinelpr.datasets.splits import (
 )
 from vinelpr.errors import ConfigError
 from vinelpr.locking import lock_folder
-from vinelpr.rerank import load_head
+from vinelpr.rerank import RerankTrainConfig, load_head
+from vinelpr.rerank.transductive import TransductiveResult, transductive_diagnostic
 from vinelpr.retrieval import EvaluationResult, evaluate_protocol, save_evaluation
 from vinelpr.retrieval.report import manifest_zone
 from vinelpr.training.config import TrainingRunConfig
@@ -42,7 +43,14 @@ from vinelpr.training.runs import (
     test_zone_centres,
 )
 
-__all__ = ["PROTOCOLS", "auto_protocol", "evaluate_run", "evaluation_pairs", "protocol_pairs"]
+__all__ = [
+    "PROTOCOLS",
+    "auto_protocol",
+    "evaluate_run",
+    "evaluation_pairs",
+    "protocol_pairs",
+    "transductive_run",
+]
 
 PROTOCOLS = ("tempo_vine", "zones", "sequences", "loop_closure")
 #: Default minimum age (s) of the database scans of a loop-closure query.
@@ -198,3 +206,47 @@ def _evaluate(
     echo(result.table())
     echo(f"written to {target}")
     return result
+
+
+def transductive_run(
+    run_or_checkpoint: str | Path,
+    *,
+    data_root: Path | None = None,
+    sensor: str | None = None,
+    protocol: str = "auto",
+    inputs: Sequence[str] = ("q", "d"),
+    k: int = 25,
+    steps: int = 3000,
+    seed: int = 0,
+    device: str = "cpu",
+    echo: Echo = print,
+) -> list[tuple[str, TransductiveResult]]:
+    """The transductive diagnostic (:mod:`vinelpr.rerank.transductive`) on every
+    (database, query) pair of a run's protocol: a head fitted on the first half of the
+    pair's queries with their ground truth, scored on both halves. Never part of
+    ``evaluate``; it shows what fitting the evaluated queries would report."""
+    loaded = load_run(resolve_run_folder(run_or_checkpoint, sensor), device)
+    manifest = load_scans(loaded.config, data_root, sensor)
+    if protocol == "auto":
+        protocol = auto_protocol(loaded.config, manifest)
+    if protocol == "loop_closure":
+        raise ConfigError("the transductive diagnostic needs queries and database of other runs")
+    pairs = protocol_pairs(loaded.config, manifest, protocol)
+    descriptors = describe_cached(loaded, manifest, echo)
+    config = RerankTrainConfig(steps=steps, seed=seed, device=device, progress=False)
+    results = []
+    for pair in pairs:
+        result = transductive_diagnostic(
+            manifest,
+            descriptors,
+            pair.queries,
+            pair.database,
+            inputs=inputs,
+            k=k,
+            positive_radius=loaded.config.data.positive_radius,
+            config=config,
+        )
+        echo(f"{pair.name}:")
+        echo(result.summary())
+        results.append((pair.name, result))
+    return results
