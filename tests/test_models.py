@@ -170,6 +170,15 @@ def test_configurable_widths_and_descriptor_size() -> None:
     assert small.descriptor_dim == 64
     assert small.input_config().cloud.use_intensity
     assert not build_model("minkloc3dv2").input_config().cloud.use_intensity
+    ranged = build_model("minkloc3dv2", input_feature="range")
+    assert ranged.input_config().cloud.use_range
+    from vinelpr.config import PreprocessConfig
+    from vinelpr.errors import ConfigError
+    from vinelpr.training.runner import training_input_config
+
+    with pytest.raises(ConfigError, match="input_feature='range'"):
+        training_input_config(ranged, PreprocessConfig())
+    assert training_input_config(ranged, PreprocessConfig(use_range=True)).cloud.use_range
     loc = build_model("minkloc3dv2", planes=[16, 32, 16], layers=[1, 2, 1], descriptor_dim=48)
     assert loc.descriptor_dim == 48 and len(loc.stages[1]) == 2
     pnv = build_model("pointnetvlad", num_points=512, num_clusters=8, descriptor_dim=32)

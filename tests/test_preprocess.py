@@ -103,6 +103,27 @@ def test_intensity_feature_is_the_voxel_mean() -> None:
     np.testing.assert_allclose(np.sort(result.feats[:, 0]), [102 / 255, 1.0], atol=1e-6)
 
 
+def test_range_feature_is_the_voxel_mean_range_before_centring() -> None:
+    # two points share a voxel at about 1.4 m from the sensor, one lies at 30 m
+    points = np.array(
+        [[1.0, 1.0, 0.1, 51.0], [1.0, 1.001, 0.101, 153.0], [30.0, 0.0, 0.5, 255.0]], np.float32
+    )
+    config = ModelInputConfig(cloud=PreprocessConfig(use_range=True))
+    result = preprocess_cloud(points, config)
+    near = (np.hypot(1.0, 1.0) + np.hypot(1.0, 1.001)) / 2 / 60.0
+    np.testing.assert_allclose(np.sort(result.feats[:, 0]), [near, 30.0 / 60.0], atol=1e-6)
+    # the training path (normalise, augment, quantise) carries the same feature
+    from vinelpr.training.data import input_from_normalized, normalized_cloud
+
+    normalized = normalized_cloud(points, config)
+    shifted = normalized.copy()
+    shifted[:, :3] += 0.003  # a translation moves the voxels, never the sensor's range
+    moved = input_from_normalized(shifted, config)
+    np.testing.assert_allclose(np.sort(moved.feats[:, 0]), np.sort(result.feats[:, 0]), atol=1e-6)
+    with pytest.raises(ValueError, match="one input feature"):
+        PreprocessConfig(use_intensity=True, use_range=True)
+
+
 def test_points_input_has_fixed_size_and_is_reproducible() -> None:
     config = ModelInputConfig(kind="points", num_points=4096)
     big = preprocess_cloud(vineyard_like(9000), config)

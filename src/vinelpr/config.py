@@ -217,6 +217,17 @@ class PreprocessConfig(StrictModel):
     )
     quantization: float = Field(0.01, ge=1e-5, le=1.0, description="voxel size in normalised units")
     use_intensity: bool = False
+    use_range: bool = Field(
+        False,
+        description="feature: the voxel's mean horizontal range from the sensor / max_range "
+        "(beyond the paper; lets the pooled descriptor see where structure lies)",
+    )
+
+    @model_validator(mode="after")
+    def _one_feature(self) -> PreprocessConfig:
+        if self.use_intensity and self.use_range:
+            raise ValueError("use_intensity and use_range: a voxel has one input feature")
+        return self
 
 
 class VinelprConfig(StrictModel):

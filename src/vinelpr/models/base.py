@@ -24,8 +24,10 @@ class ModelConfig(StrictModel):
 class SparseModelConfig(ModelConfig):
     """Options shared by the sparse-convolution models."""
 
-    input_feature: Literal["ones", "intensity"] = Field(
-        "ones", description="per-voxel input feature: 1, or the mean intensity / 255"
+    input_feature: Literal["ones", "intensity", "range"] = Field(
+        "ones",
+        description="per-voxel input feature: 1, the mean intensity / 255, or the mean "
+        "horizontal range from the sensor / preprocess.max_range",
     )
     conv0_kernel_size: int = Field(5, ge=1)
     gem_p: float = Field(3.0, gt=0.0, description="initial GeM exponent (learnable)")
@@ -59,10 +61,12 @@ class DescriptorModel(nn.Module):
 
     def input_config(self) -> ModelInputConfig:
         """The preprocessing this model expects (METHOD.md section 2 defaults)."""
-        use_intensity = getattr(self.config, "input_feature", "ones") == "intensity"
+        feature = getattr(self.config, "input_feature", "ones")
         return ModelInputConfig(
             kind=self.input_kind,  # type: ignore[arg-type]
-            cloud=PreprocessConfig(use_intensity=use_intensity),
+            cloud=PreprocessConfig(
+                use_intensity=feature == "intensity", use_range=feature == "range"
+            ),
             **self._input_overrides(),
         )
 

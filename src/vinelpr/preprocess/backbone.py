@@ -103,7 +103,13 @@ def normalize_cloud(
 
 
 def normalize_with(points: np.ndarray, config: PreprocessConfig) -> np.ndarray:
-    """:func:`normalize_cloud` with the settings of a ``preprocess`` section."""
+    """:func:`normalize_cloud` with the settings of a ``preprocess`` section; with
+    ``use_range`` the fourth column becomes the horizontal range from the sensor divided
+    by ``max_range`` (computed before centring, so augmentation never moves it)."""
+    if config.use_range:
+        xyz = np.asarray(points, dtype=np.float32)[:, :3]
+        ranges = np.hypot(xyz[:, 0], xyz[:, 1]) / np.float32(config.max_range)
+        points = np.column_stack([xyz, ranges.astype(np.float32)])
     return normalize_cloud(
         points,
         config.max_range,
@@ -114,14 +120,23 @@ def normalize_with(points: np.ndarray, config: PreprocessConfig) -> np.ndarray:
 
 
 def quantize_normalized(
-    normalized: np.ndarray, quantization: float, use_intensity: bool = False
+    normalized: np.ndarray,
+    quantization: float,
+    use_intensity: bool = False,
+    use_range: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Unique voxel coordinates floor(p / q) (int32, sorted by voxel) and per-voxel features.
 
-    The feature is 1 per voxel, or the voxel's mean intensity divided by 255.
+    The feature is 1 per voxel, the voxel's mean intensity divided by 255, or with
+    ``use_range`` the voxel's mean of the fourth column (see :func:`normalize_with`).
     """
     groups = group_by_voxel(normalized[:, :3], quantization)
     coords = groups.voxels.astype(np.int32)
+    if use_range:
+        if normalized.shape[1] < 4:
+            raise ValueError("use_range needs the range column of normalize_with")
+        mean = voxel_downsample(normalized[:, :4], quantization, groups)
+        return coords, mean[:, 3:4].astype(np.float32)
     if use_intensity:
         intensity = (
             normalized[:, 3:4] if normalized.shape[1] > 3 else np.zeros((len(normalized), 1))
@@ -162,6 +177,6 @@ def preprocess_cloud(points: np.ndarray, config: ModelInputConfig | None = None)
         sampled = sample_fixed_size(normalized[:, :3], config.num_points, _content_seed(cleaned))
         return ModelInput("points", points=sampled.astype(np.float32))
     coords, feats = quantize_normalized(
-        normalized, config.cloud.quantization, config.cloud.use_intensity
+        normalized, config.cloud.quantization, config.cloud.use_intensity, config.cloud.use_range
     )
     return ModelInput("sparse", coords=coords, feats=feats)

@@ -6,9 +6,9 @@ GPS. vinelpr never does that when it evaluates. This diagnostic measures what th
 reading gives. The test queries of each (database, query) pair are split in space, at
 the median along the longest axis of their positions: one half is *fitted*, with its
 ground truth, and the other is *held out*. A held-out query that lies within ``guard``
-metres of a fitted one is dropped, so the two zones are disjoint. The head is scored on both halves, each against retrieval's own order. A gain
-on the fitted half that does not carry over to the held-out half is fitting, not
-re-ranking.
+metres of a fitted one is dropped, so the two zones are disjoint. The head is scored on
+both halves, each against retrieval's own order. A gain on the fitted half that does
+not carry over to the held-out half is fitting, not re-ranking.
 """
 
 from __future__ import annotations

@@ -77,8 +77,9 @@ def input_from_normalized(
     """The model input of an (augmented) normalised cloud: quantised voxels, or a
     fixed-size point sample drawn with ``rng``."""
     if config.kind == "sparse":
+        cloud = config.cloud
         coords, feats = quantize_normalized(
-            points, config.cloud.quantization, config.cloud.use_intensity
+            points, cloud.quantization, cloud.use_intensity, cloud.use_range
         )
         return ModelInput("sparse", coords=coords, feats=feats)
     if config.kind == "points":

@@ -86,14 +86,16 @@ def build_training_model(config: TrainingRunConfig) -> nn.Module:
 
 
 def training_input_config(model: nn.Module, preprocess: PreprocessConfig) -> ModelInputConfig:
-    """The model's input kind with the run's ``preprocess`` section; the intensity
-    feature must agree with the model's ``input_feature``."""
+    """The model's input kind with the run's ``preprocess`` section; the input feature
+    (intensity, range) must agree with the model's ``input_feature``."""
     base: ModelInputConfig = model.input_config()  # type: ignore[operator]
-    if base.cloud.use_intensity != preprocess.use_intensity:
-        feature = "intensity" if base.cloud.use_intensity else "ones"
+    wanted = (base.cloud.use_intensity, base.cloud.use_range)
+    if wanted != (preprocess.use_intensity, preprocess.use_range):
+        feature = {(True, False): "intensity", (False, True): "range"}.get(wanted, "ones")
         raise ConfigError(
-            f"preprocess.use_intensity={preprocess.use_intensity} disagrees with the model's "
-            f"input_feature={feature!r} (model.options.input_feature)"
+            f"preprocess.use_intensity={preprocess.use_intensity} and preprocess.use_range="
+            f"{preprocess.use_range} disagree with the model's input_feature={feature!r} "
+            "(model.options.input_feature); set them together"
         )
     return base.model_copy(update={"cloud": preprocess})
 
