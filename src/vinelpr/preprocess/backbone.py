@@ -5,8 +5,9 @@ Three kinds of model input come out of one raw cloud:
 - ``sparse`` (MinkUNeXt-VINE, MinkUNeXt, MinkLoc3Dv2): keep horizontal range below
   ``max_range`` (optionally sample ``sample_points`` points), subtract the mean, divide
   by ``scale`` (or by the cloud's extent), quantise with voxel size ``quantization`` in
-  normalised units -> unique integer voxel coordinates plus a feature per voxel (1, or
-  the mean intensity / 255 when ``use_intensity``);
+  normalised units -> unique integer voxel coordinates plus a feature per voxel (1, the
+  mean intensity / 255 with ``use_intensity``, or the mean horizontal range from the
+  sensor / ``max_range`` with ``use_range``);
 - ``points`` (PointNetVLAD): the normalised cloud sampled to exactly
   ``num_points`` points;
 - ``scancontext``: the metric cloud downsampled on a ``downsample`` metre grid.
