@@ -32,6 +32,7 @@ from vinelpr.locking import lock_folder
 from vinelpr.rerank import RerankTrainConfig, load_head
 from vinelpr.rerank.transductive import TransductiveResult, transductive_diagnostic
 from vinelpr.retrieval import EvaluationResult, evaluate_protocol, save_evaluation
+from vinelpr.retrieval.heading import recall_by_direction
 from vinelpr.retrieval.report import manifest_zone
 from vinelpr.training.config import TrainingRunConfig
 from vinelpr.training.runs import (
@@ -204,6 +205,7 @@ def _evaluate(
         subject=f"{loaded.config.model.name} (run {loaded.run_dir.name}) on {sensor_name} scans",
     )  # fmt: skip
     echo(result.table())
+    echo(recall_by_direction(result.pairs, reranked=head is not None).line())
     echo(f"written to {target}")
     return result
 
