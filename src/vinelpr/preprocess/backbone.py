@@ -133,20 +133,17 @@ def quantize_normalized(
     """
     groups = group_by_voxel(normalized[:, :3], quantization)
     coords = groups.voxels.astype(np.int32)
-    if use_range:
-        if normalized.shape[1] < 4:
-            raise ValueError("use_range needs the range column of normalize_with")
-        mean = voxel_downsample(normalized[:, :4], quantization, groups)
-        return coords, mean[:, 3:4].astype(np.float32)
-    if use_intensity:
-        intensity = (
-            normalized[:, 3:4] if normalized.shape[1] > 3 else np.zeros((len(normalized), 1))
-        )
-        mean = voxel_downsample(np.hstack([normalized[:, :3], intensity]), quantization, groups)
-        feats = (mean[:, 3:4] / 255.0).astype(np.float32)
+    if not (use_intensity or use_range):
+        return coords, np.ones((coords.shape[0], 1), dtype=np.float32)
+    if normalized.shape[1] > 3:
+        column = normalized[:, 3:4]
+    elif use_range:
+        raise ValueError("use_range needs the range column of normalize_with")
     else:
-        feats = np.ones((coords.shape[0], 1), dtype=np.float32)
-    return coords, feats
+        column = np.zeros((len(normalized), 1))
+    mean = voxel_downsample(np.hstack([normalized[:, :3], column]), quantization, groups)
+    scale = 255.0 if use_intensity else 1.0
+    return coords, (mean[:, 3:4] / scale).astype(np.float32)
 
 
 def sample_fixed_size(points: np.ndarray, num_points: int, seed: int = 0) -> np.ndarray:
