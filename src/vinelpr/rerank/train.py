@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 __all__ = [
     "RerankTrainConfig",
     "RerankTrainReport",
+    "pair_logits",
     "split_validation_blocks",
     "train_head",
     "train_rerank_head",
@@ -174,6 +175,13 @@ class _PairTensors:
                 )
                 out.append(self.logits(head, rows).double().cpu().numpy())
         return np.concatenate(out) if out else np.zeros(0)
+
+
+def pair_logits(
+    head: RerankHead, pairs: CandidatePairs, batch_size: int = 1024, device: str = "cpu"
+) -> np.ndarray:
+    """The head's logit (float64) for every pair of ``pairs``, in batches."""
+    return _PairTensors(pairs, torch.device(device)).predict(head.to(device), batch_size)
 
 
 def _bce(logits: np.ndarray, labels: np.ndarray, pos_weight: float) -> float:

@@ -23,7 +23,7 @@ from vinelpr.datasets.manifest import Manifest
 from vinelpr.rerank.blend import blend_recall_at_1
 from vinelpr.rerank.head import RerankHead
 from vinelpr.rerank.mining import DEFAULT_K, POSITIVE_RADIUS, CandidatePairs, mine_candidates
-from vinelpr.rerank.train import RerankTrainConfig, train_rerank_head
+from vinelpr.rerank.train import RerankTrainConfig, pair_logits, train_rerank_head
 from vinelpr.retrieval.errors import RetrievalError
 from vinelpr.retrieval.sets import DescriptorSet
 
@@ -80,14 +80,11 @@ def split_fitted_held(queries: Manifest, guard: float) -> tuple[Manifest, Manife
     return queries.select(fitted), queries.select(held), dropped
 
 
-def _recalls(pairs: CandidatePairs, head: RerankHead) -> tuple[float, float]:
+def _recalls(pairs: CandidatePairs, head: RerankHead, device: str) -> tuple[float, float]:
     """(retrieval R@1, head-alone R@1) over the mined queries of ``pairs``."""
     if len(pairs) == 0:
         return float("nan"), float("nan")
-    candidates = pairs.database_descriptors[pairs.candidate]
-    logits = head.candidate_logits(pairs.query_descriptors[pairs.query], candidates[:, None, :])[
-        :, 0
-    ]
+    logits = pair_logits(head, pairs, device=device)
     return (
         blend_recall_at_1(pairs, -pairs.distance, 0.0),
         blend_recall_at_1(pairs, logits, 0.0),
@@ -138,7 +135,7 @@ def transductive_diagnostic(
             k=k,
             positive_radius=positive_radius,
         )
-        scores.append(_recalls(pairs, head))
+        scores.append(_recalls(pairs, head, settings.device))
     return TransductiveResult(
         fitted_queries=len(fitted),
         held_queries=len(held),
