@@ -616,6 +616,17 @@ def evaluate(
     )
 
 
+head_inputs_option = click.option(
+    "--inputs",
+    default="q,d",
+    show_default=True,
+    help="Head inputs: q,d plus optionally q*d and/or q-d.",
+)
+candidates_option = click.option(
+    "--k", type=int, default=25, show_default=True, help="Candidates per query."
+)
+
+
 @main.group()
 def rerank() -> None:
     """The learned re-ranking head."""
@@ -625,13 +636,8 @@ def rerank() -> None:
 @click.argument("run", metavar="RUN_OR_CHECKPOINT", type=click.Path(path_type=Path))
 @data_option
 @sensor_option
-@click.option(
-    "--inputs",
-    default="q,d",
-    show_default=True,
-    help="Head inputs: q,d plus optionally q*d and/or q-d.",
-)
-@click.option("--k", type=int, default=25, show_default=True, help="Candidates per query.")
+@head_inputs_option
+@candidates_option
 @click.option(
     "--steps",
     type=int,
@@ -734,8 +740,8 @@ def rerank_train(
 @click.argument("run", metavar="RUN_OR_CHECKPOINT", type=click.Path(path_type=Path))
 @data_option
 @sensor_option
-@click.option("--inputs", default="q,d", show_default=True, help="Head inputs.")
-@click.option("--k", type=int, default=25, show_default=True, help="Candidates per query.")
+@head_inputs_option
+@candidates_option
 @click.option("--steps", type=int, default=3000, show_default=True, help="Adam steps at most.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @device_option
