@@ -167,6 +167,7 @@ def test_every_writer_takes_the_lock(setup: dict[str, Path], tmp_path: Path, liv
     cache = tmp_path / "cache"
     cases = [
         (run / LOCK_NAME, ["evaluate", run]),
+        (run / LOCK_NAME, ["rerank", "transductive", run, "--steps", "10"]),
         (run / LOCK_NAME, rerank),
         (tmp_path / ".h.pt.lock", rerank),
         (run / LOCK_NAME, build),

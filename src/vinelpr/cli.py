@@ -745,6 +745,7 @@ def rerank_train(
 @click.option("--steps", type=int, default=3000, show_default=True, help="Adam steps at most.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @device_option
+@force_option
 @_friendly_errors
 def rerank_transductive(
     run: Path,
@@ -755,6 +756,7 @@ def rerank_transductive(
     steps: int,
     seed: int,
     device: str,
+    force: bool,
 ) -> None:
     """Diagnostic: fit a head on half of the evaluated queries (their ground truth used)
     and score it on that half and on the other, disjoint half.
@@ -774,6 +776,7 @@ def rerank_transductive(
         seed=seed,
         device=device,
         echo=click.echo,
+        force=force,
     )
 
 

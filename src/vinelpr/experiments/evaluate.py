@@ -222,19 +222,25 @@ def transductive_run(
     seed: int = 0,
     device: str = "cpu",
     echo: Echo = print,
+    force: bool = False,
 ) -> list[tuple[str, TransductiveResult]]:
     """The transductive diagnostic (:mod:`vinelpr.rerank.transductive`) on every
     (database, query) pair of a run's protocol: a head fitted on the first half of the
     pair's queries with their ground truth, scored on both halves. Never part of
-    ``evaluate``; it shows what fitting the evaluated queries would report."""
+    ``evaluate``; it shows what fitting the evaluated queries would report. The run
+    folder is locked meanwhile, as by ``evaluate`` (its descriptor cache is written
+    there); ``force`` breaks a stale lock."""
     loaded = load_run(resolve_run_folder(run_or_checkpoint, sensor), device)
-    manifest = load_scans(loaded.config, data_root, sensor)
-    if protocol == "auto":
-        protocol = auto_protocol(loaded.config, manifest)
-    if protocol == "loop_closure":
-        raise ConfigError("the transductive diagnostic needs queries and database of other runs")
-    pairs = protocol_pairs(loaded.config, manifest, protocol)
-    descriptors = describe_cached(loaded, manifest, echo)
+    with lock_folder(loaded.run_dir, "run", force=force):
+        manifest = load_scans(loaded.config, data_root, sensor)
+        if protocol == "auto":
+            protocol = auto_protocol(loaded.config, manifest)
+        if protocol == "loop_closure":
+            raise ConfigError(
+                "the transductive diagnostic needs queries and database of other runs"
+            )
+        pairs = protocol_pairs(loaded.config, manifest, protocol)
+        descriptors = describe_cached(loaded, manifest, echo)
     config = RerankTrainConfig(steps=steps, seed=seed, device=device, progress=False)
     results = []
     for pair in pairs:
