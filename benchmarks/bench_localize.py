@@ -1,8 +1,10 @@
 """End-to-end latency of on-line localisation per Livox + Velodyne scan pair.
 
 Fused MinkUNeXt-VINE at its full default size (untrained weights: timing only) with a
-(q, d) re-ranking head over the top 25, against maps of 1e3, 1e4 and 1e5 scans filled
-with synthetic descriptors. Each pair goes through every stage of
+re-ranking head over the top 25 (``--inputs``: the default q,d,sc, whose re-ranking
+stage includes the query's Scan Context and its 25 pair distances, or the paper's q,d),
+against maps of 1e3, 1e4 and 1e5 scans filled with synthetic descriptors (and Scan
+Context matrices). Each pair goes through every stage of
 :class:`vinelpr.localize.Localizer`: fusion, preprocessing, forward, exact search
 (faiss flat when installed, else numpy) and re-ranking. Reported: p50 and p95 of the
 end-to-end time over ``--pairs`` pairs x ``--repeats``, the per-stage medians and the
@@ -88,13 +90,17 @@ def busy_processes(count: int, seconds: float) -> Iterator[None]:
             worker.join(timeout=5)
 
 
-def synthetic_database(num: int, dim: int, seed: int = 0):
-    """A map of ``num`` random unit descriptors along a synthetic trajectory."""
+def synthetic_database(num: int, dim: int, seed: int = 0, scan_context: bool = False):
+    """A map of ``num`` random unit descriptors along a synthetic trajectory (with random
+    Scan Context matrices when ``scan_context``)."""
     from vinelpr.localize import MapDatabase
 
     rng = np.random.default_rng(seed)
     desc = rng.normal(size=(num, dim)).astype(np.float32)
     desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    matrices = None
+    if scan_context:
+        matrices = rng.uniform(0.0, 4.0, size=(num, 20, 60)).astype(np.float32)
     return MapDatabase(
         descriptors=desc,
         ids=np.arange(num, dtype=np.int64),
@@ -108,6 +114,7 @@ def synthetic_database(num: int, dim: int, seed: int = 0):
         sensor=np.full(num, "fused"),
         path=np.full(num, ""),
         zone="32N",
+        scan_context=matrices,
     )
 
 
@@ -124,6 +131,9 @@ def main() -> None:
     )
     parser.add_argument("--preset", default="tiny", help="simulator preset for the pairs")
     parser.add_argument("--rerank-k", type=int, default=25)
+    parser.add_argument(
+        "--inputs", default="q,d,sc", help="head inputs (default: the default head)"
+    )
     parser.add_argument(
         "--load", type=int, default=0, help="busy background processes (steadiness mode)"
     )
@@ -149,13 +159,15 @@ def main() -> None:
     torch.manual_seed(0)
     pairs, extrinsic = simulated_pairs(args.preset, args.pairs)
     model = build_model("minkunext_vine").eval()
-    head = RerankHead(descriptor_dim=model.descriptor_dim, inputs=("q", "d")).eval()
+    inputs = [name.strip() for name in args.inputs.split(",") if name.strip()]
+    head = RerankHead(descriptor_dim=model.descriptor_dim, inputs=inputs).eval()
     describer = ModelDescriber(model, batch_size=1)
     sizes = [int(float(s)) for s in args.sizes.split(",") if s.strip()]
     backend = "faiss flat" if faiss_available() else "numpy brute force"
     print(
         f"fused MinkUNeXt-VINE ({sum(p.numel() for p in model.parameters()):,} parameters, "
-        f"{model.descriptor_dim}-d) + (q, d) head over top {args.rerank_k}; {len(pairs)} "
+        f"{model.descriptor_dim}-d) + ({', '.join(head.inputs)}) head over top "
+        f"{args.rerank_k}; {len(pairs)} "
         f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
         f"{args.threads} torch thread(s), {args.product_workers} product worker(s)"
     )
@@ -163,7 +175,7 @@ def main() -> None:
     def make_localizer(num: int, threads: int) -> Localizer:
         return Localizer(
             describer,
-            synthetic_database(num, model.descriptor_dim),
+            synthetic_database(num, model.descriptor_dim, scan_context=head.uses_geometry),
             sensor="fused",
             fusion=FusionConfig(),
             extrinsic=extrinsic,

@@ -51,7 +51,7 @@ def _pipeline(data: Path, runs: Path, name: str) -> dict[str, object]:
     _invoke(*args)
     run = runs / name
     _invoke("rerank", "train", run, "--steps", "30", "--device", "cpu")
-    head = run / "rerank_q_d.pt"
+    head = run / "rerank_q_d_sc.pt"  # the default head
     _invoke("evaluate", run, "--rerank", head)
     metrics = json.loads((run / "metrics.json").read_text())
     for row in metrics:  # wall-clock columns differ between runs, everything else may not

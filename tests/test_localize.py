@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +20,10 @@ from vinelpr.errors import BundleError
 from vinelpr.experiments.evaluate import evaluate_run, evaluation_pairs
 from vinelpr.fusion.dataset import fuse_dataset
 from vinelpr.io import read_cloud, write_cloud
-from vinelpr.localize import Localizer, build_map, extend_map, read_bundle
+from vinelpr.localize import LocalizeError, Localizer, build_map, extend_map, read_bundle
 from vinelpr.models import describe_manifest
 from vinelpr.rerank import load_head
+from vinelpr.rerank.geometry import scan_context_matrices, scan_context_of_cloud
 from vinelpr.training.runs import load_run, load_scans
 
 CONFIG = Path(__file__).parents[1] / "configs" / "minkunext_vine_demo.yaml"
@@ -90,6 +92,8 @@ def test_bundle_queries_equal_the_offline_pipeline(setup: dict[str, Path]) -> No
     map_scans = scans.where(run=["run1", "run3"])
     reference_db = describe_manifest(loaded.describer, map_scans)
     head = load_head(setup["head"])
+    assert head.uses_geometry  # the default head: the pairs' Scan Context distance too
+    reference_sc = scan_context_matrices(map_scans.path.tolist())
     bundle = read_bundle(setup["bundle"])
     np.testing.assert_allclose(bundle.database.descriptors, reference_db, atol=1e-5)
     np.testing.assert_array_equal(bundle.database.timestamp, map_scans.timestamp)
@@ -108,7 +112,10 @@ def test_bundle_queries_equal_the_offline_pipeline(setup: dict[str, Path]) -> No
         q = loaded.describer.describe_clouds([read_cloud(fused_file)])
         dist = np.linalg.norm(reference_db.astype(np.float64) - q.astype(np.float64), axis=1)
         top = np.argsort(dist, kind="stable")[:25]
-        probs = head.score_candidates(q, reference_db[top][None])[0]
+        query_sc = scan_context_of_cloud(read_cloud(fused_file))[None]
+        probs = head.score_candidates(
+            q, reference_db[top][None], query_sc, reference_sc[top][None]
+        )[0]
         order = np.argsort(-probs, kind="stable")
         np.testing.assert_array_equal(match.ids, top[order])
         # a heavy blend weight turns float32 descriptor noise into relative noise on
@@ -364,3 +371,59 @@ def test_an_unusable_scan_in_a_batch_skips_only_that_scan(
     assert len(notes) == 1 and broken.stem in notes[0] and "skipped" in notes[0]
     with pytest.raises(ValueError, match="batch must be >= 1"):
         localize_frames(localizer, stream.frames, progress=False, batch=0)
+
+
+def test_a_map_with_a_scan_context_head_localises_as_evaluate_ranks(
+    setup: dict[str, Path],
+) -> None:
+    """A head with the pairs' Scan Context distance ('sc'): the map carries its scans'
+    matrices, localisation makes evaluate's top-1 decisions, extension adds matrices."""
+    base = setup["base"] / "scan_context"
+    base.mkdir()
+    head = base / "head_sc.pt"
+    runner = CliRunner()
+    trained = runner.invoke(
+        main,
+        ["rerank", "train", str(setup["run"]), "--inputs", "q,d,sc", "--steps", "30",
+         "--out", str(head)],
+    )  # fmt: skip
+    assert trained.exit_code == 0, trained.output
+    assert load_head(head).uses_geometry
+    bundle_path = base / "site.vlmap"
+    build_map(setup["run"], setup["data"], runs=["run1", "run3"], rerank_head=head,
+              out=bundle_path)  # fmt: skip
+    bundle = read_bundle(bundle_path)
+    loaded = load_run(setup["run"])
+    scans = load_scans(loaded.config, setup["data"])
+    map_scans = scans.where(run=["run1", "run3"])
+    np.testing.assert_array_equal(
+        bundle.database.scan_context, scan_context_matrices(map_scans.path.tolist())
+    )
+    result = evaluate_run(setup["run"], rerank_head=head, out_dir=base / "eval",
+                          echo=lambda _: None)  # fmt: skip
+    (pair,) = result.pairs
+    (eval_pair,) = evaluation_pairs(scans)
+    localizer = Localizer.load(bundle_path, top_k=25)
+    queries = eval_pair.queries
+    for row in range(0, len(queries), 7):
+        stamp = int(queries.timestamp[row])
+        livox_file, velodyne_file = _pair_files(setup["data"], stamp)
+        match = localizer.localize(
+            livox=read_cloud(livox_file), velodyne=read_cloud(velodyne_file), timestamp=stamp
+        )
+        top1 = pair.database.positions[pair.reranked.ids[row, 0]]
+        assert (match.easting, match.northing) == tuple(top1)
+        assert match.latency.rerank > 0
+    extended = extend_map(bundle_path, setup["data"], runs=["run2"], out=base / "more.vlmap")
+    n = len(bundle.database)
+    run2 = scans.where(run="run2")
+    np.testing.assert_array_equal(
+        extended.database.scan_context[n:], scan_context_matrices(run2.path.tolist())
+    )
+    np.testing.assert_array_equal(extended.database.scan_context[:n], bundle.database.scan_context)
+    bare = replace(bundle.database, scan_context=None)
+    with pytest.raises(LocalizeError, match="no Scan Context matrices"):
+        Localizer(localizer.describer, bare, sensor="fused", fusion=localizer.fusion,
+                  extrinsic=localizer.extrinsic, head=localizer.head)  # fmt: skip
+    with pytest.raises(BundleError, match="Scan Context matrices or neither"):
+        bundle.database.append(bare)

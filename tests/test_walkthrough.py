@@ -64,7 +64,9 @@ def test_demo_prints_its_table_kept_epochs_and_next_commands(demo_folder) -> Non
     out = base / "runs" / "demo"
     assert "track length" in output and "scan pairs" in output
     table = output[output.rindex("\nsensor ") + 1 :].splitlines()[:4]
-    assert table[0].split() == ["sensor", "none", "(ours)", "q,", "d", "(ours)"]
+    assert table[0].split() == [
+        "sensor", "none", "(ours)", "q,", "d", "(ours)", "q,", "d,", "sc", "(ours)"
+    ]  # fmt: skip
     assert [line.split()[0] for line in table[1:]] == ["livox", "velodyne", "fused"]
     rows = _read_csv(out / "results.csv")
     rerank = {(r["row"], r["column"]): r for r in rows if r["table"] == "final_rerank"}
@@ -72,6 +74,7 @@ def test_demo_prints_its_table_kept_epochs_and_next_commands(demo_folder) -> Non
         shown = line.split()
         assert shown[1] == f"{float(rerank[(sensor, 'none')]['recall_at_1']):.2f}"
         assert shown[4] == f"{float(rerank[(sensor, 'q, d')]['recall_at_1']):.2f}"
+        assert shown[7] == f"{float(rerank[(sensor, 'q, d, sc')]['recall_at_1']):.2f}"
     # what it printed is in tables/, the files the README's copies are checked against
     printed = (out / "tables" / "demo.txt").read_text(encoding="utf-8")
     assert printed.splitlines()[2:] == table and printed.splitlines()[0] in output
@@ -85,16 +88,18 @@ def test_demo_prints_its_table_kept_epochs_and_next_commands(demo_folder) -> Non
     for sensor in ("livox", "velodyne", "fused"):
         link = out / "models" / sensor
         assert link.is_symlink() and (link / "best.pt").is_file()
-        head = link / "rerank_q_d.pt"
-        assert head.is_symlink() and head.resolve().name.startswith("rerank_q_d-")
-        assert (link / "rerank_q_d.pt.sha256").is_file()
+        for stem in ("rerank_q_d", "rerank_q_d_sc"):
+            head = link / f"{stem}.pt"
+            assert head.is_symlink() and head.resolve().name.startswith(f"{stem}-")
+            assert (link / f"{stem}.pt.sha256").is_file()
     assert "vinelpr evaluate runs/demo --sensor fused" in output
-    assert "--rerank runs/demo/models/fused/rerank_q_d.pt" in output
+    assert "--rerank runs/demo/models/fused/rerank_q_d_sc.pt" in output
     assert "vinelpr localize runs/demo/site.vlmap --source runs/demo/data/vmd/" in output
     from vinelpr.localize import read_bundle
 
     mapped = read_bundle(out / "site.vlmap")
-    assert mapped.sensor == "fused" and mapped.head is not None
+    assert mapped.sensor == "fused" and mapped.head is not None and mapped.head.uses_geometry
+    assert mapped.database.scan_context is not None
     assert set(mapped.database.run.tolist()) == {"run1", "run3"}
 
 

@@ -616,12 +616,13 @@ def evaluate(
     )
 
 
-head_inputs_option = click.option(
-    "--inputs",
-    default="q,d",
-    show_default=True,
-    help="Head inputs: q,d plus optionally q*d and/or q-d.",
-)
+def head_inputs_option(default: str, choices: str) -> Callable[[Callable], Callable]:
+    """The ``--inputs`` option of a re-ranking command."""
+    return click.option(
+        "--inputs", default=default, show_default=True, help=f"Head inputs: {choices}."
+    )
+
+
 candidates_option = click.option(
     "--k", type=int, default=25, show_default=True, help="Candidates per query."
 )
@@ -636,7 +637,11 @@ def rerank() -> None:
 @click.argument("run", metavar="RUN_OR_CHECKPOINT", type=click.Path(path_type=Path))
 @data_option
 @sensor_option
-@head_inputs_option
+@head_inputs_option(
+    "q,d,sc",
+    "q,d plus optionally q*d, q-d and sc, the pair's Scan Context distance (beyond the "
+    "paper, whose head is q,d)",
+)
 @candidates_option
 @click.option(
     "--steps",
@@ -718,7 +723,7 @@ def rerank_train(
         run,
         data_root=data_root,
         sensor=sensor,
-        inputs=_split_list(inputs) or ["q", "d"],
+        inputs=_split_list(inputs) or ["q", "d", "sc"],
         k=k,
         steps=steps,
         batch_size=batch_size,
@@ -740,7 +745,7 @@ def rerank_train(
 @click.argument("run", metavar="RUN_OR_CHECKPOINT", type=click.Path(path_type=Path))
 @data_option
 @sensor_option
-@head_inputs_option
+@head_inputs_option("q,d", "q,d plus optionally q*d and/or q-d (the paper's descriptor inputs)")
 @candidates_option
 @click.option("--steps", type=int, default=3000, show_default=True, help="Adam steps at most.")
 @click.option("--seed", type=int, default=0, show_default=True)

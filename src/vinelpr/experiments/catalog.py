@@ -367,6 +367,7 @@ def final(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
         + (f" and with the ({heads}) head (dashed)" if heads else "")
         + f", {_stage_tag(spec.stages)}",
     )  # fmt: skip
+    further: list[tuple[str, str, Cell]] = []
     for method in spec.methods:
         label = _label(ws, method)
         sensors = spec.sensors if method == VINE else [s for s in spec.sensors if s != "fused"]
@@ -386,9 +387,15 @@ def final(ws: Workspace, spec: ExperimentSpec) -> ExperimentResult:
                         VINE_PP_LABEL, sensor, _cell(best, "final", VINE_PP_LABEL, sensor, True)
                     )
                 result.sources.append((best.folder, f"{label} {sensor} with re-ranking"))
+                for inputs in spec.rerank_inputs[1:]:  # further heads: a row each, per sensor
+                    name = inputs_label(inputs)
+                    row = f"{label} + ({name}) head"
+                    further.append((row, sensor, _cell(records[name], "final", row, sensor, True)))
             else:
                 record = ws.evaluate(run, label=f"{run.name}-{sensor}", sensor=sensor)
             table.add(label, sensor, _cell(record, "final", label, sensor, False))
+    for row, sensor, cell in further:
+        table.add(row, sensor, cell)
     for handcrafted in spec.handcrafted:
         if handcrafted == "scancontext":
             for sensor in spec.sensors:

@@ -3,15 +3,18 @@
 1. simulate the ``demo`` preset (TEMPO-VINE layout; reused when already there);
 2. print the dataset summary;
 3. fuse every Livox/Velodyne pair (Livox below 10 m, Velodyne beyond) with pictures;
-4. train MinkUNeXt-VINE on Livox, Velodyne and the fused cloud, and a (q, d)
-   re-ranking head for each (the ``demo`` experiment of the experiment specifications);
+4. train MinkUNeXt-VINE on Livox, Velodyne and the fused cloud, and two re-ranking
+   heads for each: the paper's (q, d) and the default (q, d, sc), which also sees the
+   pair's Scan Context distance (the ``demo`` experiment of the experiment
+   specifications);
 5. evaluate run2 against run1 + run3 per campaign, without and with re-ranking;
 6. print the sensor x re-ranking table, which epoch each model kept, and where the
    report is;
-7. write a localisation map (``site.vlmap``: the fused model, its head and run1 + run3)
-   for ``vinelpr localize``;
+7. write a localisation map (``site.vlmap``: the fused model, its default head and
+   run1 + run3) for ``vinelpr localize``;
 8. leave readable names (``models/<sensor>`` -> the hashed run folder, and
-   ``rerank_q_d.pt`` beside its hashed head) and print the next commands with them.
+   ``rerank_q_d.pt`` / ``rerank_q_d_sc.pt`` beside the hashed heads) and print the next
+   commands with them.
 
 What it prints is also written to ``tables/`` (``demo.txt``, ``evaluate_<sensor>.txt``,
 ``epochs.txt``), the files the README's copies are checked against. Everything is cached
@@ -35,6 +38,7 @@ from vinelpr.experiments.spec import PACKAGED_CONFIGS, load_common, load_experim
 from vinelpr.experiments.tables import ResultTable
 from vinelpr.experiments.workspace import Workspace
 from vinelpr.localize import build_map
+from vinelpr.rerank import DEFAULT_INPUTS
 from vinelpr.training.logbook import kept_epoch
 from vinelpr.training.runs import head_stem
 from vinelpr.utils import atomic_write_text, set_num_threads
@@ -46,8 +50,8 @@ __all__ = ["DEMO_SENSORS", "DemoResult", "demo_table", "link_readable_names", "r
 
 #: The sensors the demo trains a model for, in the order of its table.
 DEMO_SENSORS = ("livox", "velodyne", "fused")
-#: The re-ranking head the demo trains for each model.
-DEMO_HEAD_INPUTS = ("q", "d")
+#: The re-ranking head of the demo's map and evaluation tables (the default head).
+DEMO_HEAD_INPUTS = DEFAULT_INPUTS
 TABLE_TITLE = (
     "MinkUNeXt-VINE, run2 queries against run1 + run3, mean over campaigns\n"
     "cells: R@1 / R@1% (percent), measured on the simulated vineyard"
@@ -60,7 +64,7 @@ _PLAN = (
     ("simulate the demo vineyard (2,156 scans)", "about 30-60 s, skipped when present"),
     ("fuse 1,078 Livox/Velodyne pairs", "about 10 s"),
     ("train MinkUNeXt-VINE on livox, velodyne, fused", "about 1.5 min each"),
-    ("train the three re-ranking heads", "about 10 s each"),
+    ("train two re-ranking heads per model", "about 10-30 s each"),
     ("describe and evaluate", "about 1 min"),
     ("write the localisation map site.vlmap", "about 10 s"),
 )
@@ -153,7 +157,11 @@ def run_demo(
     echo("")
     # the trained runs and heads (all reused from the reproduction above)
     runs = {sensor: ws.model("minkunext_vine", sensor) for sensor in DEMO_SENSORS}
-    heads = {sensor: ws.head(run, list(DEMO_HEAD_INPUTS)) for sensor, run in runs.items()}
+    heads = {
+        sensor: [ws.head(run, list(inputs)) for inputs in spec.rerank_inputs]
+        for sensor, run in runs.items()
+    }
+    map_head = ws.head(runs["fused"], list(DEMO_HEAD_INPUTS))
     epochs = _kept_epochs(ws, runs)
     echo("checkpoints used (best.pt, chosen on the validation zones of the training runs):")
     for line in epochs:
@@ -161,7 +169,7 @@ def run_demo(
     atomic_write_text(tables / "epochs.txt", "\n".join(epochs) + "\n")
     echo("")
     echo(f"report: {shown_path(result.report)}")
-    bundle = _write_map(runs["fused"], heads["fused"], root, Path(out) / "site.vlmap")
+    bundle = _write_map(runs["fused"], map_head, root, Path(out) / "site.vlmap")
     names = link_readable_names(ws.models_dir, runs, heads)
     echo(f"localisation map: {shown_path(bundle)}")
     echo("")
@@ -199,23 +207,24 @@ def _kept_epochs(ws: Workspace, runs: dict[str, Path]) -> list[str]:
 
 
 def link_readable_names(
-    models_dir: Path, runs: dict[str, Path], heads: dict[str, Path]
+    models_dir: Path, runs: dict[str, Path], heads: dict[str, list[Path]]
 ) -> dict[str, Path]:
     """``<models_dir>/<sensor>`` links to each sensor's hashed run folder, and
-    ``rerank_q_d.pt`` (with its ``.sha256`` and ``.json``) beside the hashed head; returns
-    sensor -> readable run path (the hashed folder where links are not possible)."""
-    readable = head_stem(DEMO_HEAD_INPUTS)
+    ``rerank_q_d.pt`` (``<stem>-<hash>.pt`` -> ``<stem>.pt``, with its ``.sha256`` and
+    ``.json``) beside each hashed head; returns sensor -> readable run path (the hashed
+    folder where links are not possible)."""
     names: dict[str, Path] = {}
     for sensor, run_dir in runs.items():
-        head = heads[sensor]
         linked = _link(models_dir / sensor, Path(run_dir.name))
-        for target, link in (
-            (head.name, f"{readable}.pt"),
-            (head.name + ".sha256", f"{readable}.pt.sha256"),
-            (head.with_suffix(".json").name, f"{readable}.json"),
-        ):
-            if (run_dir / target).is_file():
-                _link(run_dir / link, Path(target))
+        for head in heads[sensor]:
+            readable = head.stem.rpartition("-")[0] or head.stem
+            for target, link in (
+                (head.name, f"{readable}.pt"),
+                (head.name + ".sha256", f"{readable}.pt.sha256"),
+                (head.with_suffix(".json").name, f"{readable}.json"),
+            ):
+                if (run_dir / target).is_file():
+                    _link(run_dir / link, Path(target))
         names[sensor] = models_dir / sensor if linked else run_dir
     return names
 
@@ -252,7 +261,7 @@ def _next_commands(
     return [
         f"vinelpr evaluate {shown_path(out)} --sensor fused",
         f"vinelpr evaluate {shown_path(out)} --sensor fused --rerank {fused}/{head}.pt",
-        f"vinelpr rerank train {fused} --inputs q,d,q-d",
+        f"vinelpr rerank train {fused} --inputs q,d,q-d,sc",
         f"vinelpr map info {shown_path(bundle)}",
         f"vinelpr localize {shown_path(bundle)} --source {shown_path(run)} --out {results_csv}",
         f"vinelpr train --config {shown_path(config)}{retrain}",

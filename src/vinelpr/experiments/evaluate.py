@@ -30,6 +30,7 @@ from vinelpr.datasets.splits import (
 from vinelpr.errors import ConfigError
 from vinelpr.locking import lock_folder
 from vinelpr.rerank import RerankTrainConfig, load_head
+from vinelpr.rerank.geometry import GEOMETRY_INPUT
 from vinelpr.rerank.transductive import TransductiveResult, transductive_diagnostic
 from vinelpr.retrieval import EvaluationResult, evaluate_protocol, save_evaluation
 from vinelpr.retrieval.heading import recall_by_direction
@@ -41,6 +42,7 @@ from vinelpr.training.runs import (
     load_run,
     load_scans,
     resolve_run_folder,
+    scan_context_cached_for,
     test_zone_centres,
 )
 
@@ -197,7 +199,10 @@ def _evaluate(
     pairs = protocol_pairs(loaded.config, manifest, protocol, **choice)
     descriptors = describe_cached(loaded, manifest, echo)
     head = load_head(rerank_head, device) if rerank_head is not None else None
-    result = evaluate_protocol(manifest, descriptors, pairs, rerank_head=head)
+    geometry = None
+    if head is not None and head.uses_geometry:
+        geometry = scan_context_cached_for(loaded, manifest)
+    result = evaluate_protocol(manifest, descriptors, pairs, geometry, rerank_head=head)
     target = out_dir or loaded.run_dir / ("evaluation_rerank" if head else "evaluation")
     sensor_name = sensor or str(loaded.config.selection.sensor)
     save_evaluation(
@@ -230,6 +235,11 @@ def transductive_run(
     ``evaluate``; it shows what fitting the evaluated queries would report. The run
     folder is locked meanwhile, as by ``evaluate`` (its descriptor cache is written
     there); ``force`` breaks a stale lock."""
+    if GEOMETRY_INPUT in inputs:
+        raise ConfigError(
+            "the transductive diagnostic fits the paper's descriptor inputs (q, d, q*d, q-d); "
+            "leave out 'sc'"
+        )
     loaded = load_run(resolve_run_folder(run_or_checkpoint, sensor), device)
     with lock_folder(loaded.run_dir, "run", force=force):
         manifest = load_scans(loaded.config, data_root, sensor)

@@ -25,6 +25,10 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 from vinelpr.config import StrictModel, format_validation_error, read_yaml_mapping
 from vinelpr.errors import ConfigError
 
+#: The re-ranking head's input names (``vinelpr.rerank.INPUT_NAMES``, written out here so
+#: that reading a specification does not load torch).
+HEAD_INPUT_NAMES: tuple[str, ...] = ("q", "d", "q*d", "q-d", "sc")
+
 __all__ = [
     "PACKAGED_CONFIGS",
     "PACKAGED_EXPERIMENTS",
@@ -175,8 +179,8 @@ class ExperimentSpec(StrictModel):
         if self.kind == SUITE and not self.include:
             raise ValueError("a suite needs `include`: the experiments it runs")
         for inputs in self.rerank_inputs:
-            if not {"q", "d"} <= set(inputs) or not set(inputs) <= {"q", "d", "q*d", "q-d"}:
-                raise ValueError(f"rerank_inputs {inputs}: q and d plus any of q*d, q-d")
+            if not {"q", "d"} <= set(inputs) or not set(inputs) <= set(HEAD_INPUT_NAMES):
+                raise ValueError(f"rerank_inputs {inputs}: q and d plus any of q*d, q-d, sc")
         return self
 
 

@@ -48,6 +48,7 @@ from vinelpr.training.runs import (
     head_stem,
     load_run,
     load_scans,
+    scan_context_cached_for,
     train_run_rerank_head,
 )
 from vinelpr.utils import atomic_write_text, file_stamp
@@ -340,7 +341,10 @@ class Workspace:
         descriptors = describe_cached(loaded, manifest, progress=self.progress)
         pairs = protocol_pairs(loaded.config, manifest, protocol, stages, map_transfer)
         rerank = load_head(head, self.device) if head is not None else None
-        result = evaluate_protocol(manifest, descriptors, pairs, rerank_head=rerank)
+        geometry = None
+        if rerank is not None and rerank.uses_geometry:
+            geometry = scan_context_cached_for(loaded, manifest)
+        result = evaluate_protocol(manifest, descriptors, pairs, geometry, rerank_head=rerank)
         save_evaluation(
             result, folder, zone=manifest_zone(manifest), sensor=sensor,
             subject=f"run {run_dir.name} on {sensor} scans",

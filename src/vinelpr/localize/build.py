@@ -26,9 +26,16 @@ from vinelpr.locking import held, lock_file, lock_folder
 from vinelpr.models import DescriptorSpec, ModelDescriber, describe_manifest
 from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.rerank import load_head
+from vinelpr.rerank.geometry import scan_context_matrices
 from vinelpr.retrieval import build_index
 from vinelpr.training import TrainingRunConfig
-from vinelpr.training.runs import LoadedRun, describe_cached, load_run, load_scans
+from vinelpr.training.runs import (
+    LoadedRun,
+    describe_cached,
+    load_run,
+    load_scans,
+    scan_context_cached_for,
+)
 from vinelpr.utils import check_writable
 
 __all__ = ["DEFAULT_MAP_RUNS", "build_map", "distance_scale", "extend_map", "map_database"]
@@ -55,7 +62,12 @@ def distance_scale(descriptors: np.ndarray, sample: int = 2000, seed: int = 0) -
     return median if np.isfinite(median) and median > 0 else 1.0
 
 
-def map_database(manifest: Manifest, descriptors: np.ndarray, root: Path | None) -> MapDatabase:
+def map_database(
+    manifest: Manifest,
+    descriptors: np.ndarray,
+    root: Path | None,
+    scan_context: np.ndarray | None = None,
+) -> MapDatabase:
     """A :class:`MapDatabase` of the manifest's rows and their descriptors."""
     zones = manifest.unique("zone").tolist()
     if len(zones) > 1:
@@ -77,6 +89,7 @@ def map_database(manifest: Manifest, descriptors: np.ndarray, root: Path | None)
         sensor=manifest.sensor,
         path=np.asarray(paths, dtype=np.str_),
         zone=str(zones[0]) if zones else "",
+        scan_context=scan_context,
     )
 
 
@@ -197,6 +210,9 @@ def _build(
             f"re-ranking head {rerank_head} takes {head.descriptor_dim}-d descriptors; the "
             f"model gives {descriptors.shape[1]}"
         )
+    scan_context = None
+    if head is not None and head.uses_geometry:
+        scan_context = scan_context_cached_for(loaded, chosen)
     fusion, extrinsic = (None, None)
     if map_sensor == "fused":
         fusion, extrinsic = _fusion_settings(config, root)
@@ -209,7 +225,7 @@ def _build(
         input_config=loaded.describer.input_config.model_dump(mode="json"),
         descriptor=loaded.describer.descriptor.to_dict(),
         sensor=map_sensor,
-        database=map_database(chosen, descriptors, root),
+        database=map_database(chosen, descriptors, root, scan_context),
         fusion=fusion,
         extrinsic=extrinsic,
         head=head,
@@ -289,7 +305,10 @@ def _extend(
     if echo is not None:
         echo(f"describing {len(chosen)} new scans ...")
     descriptors = describe_manifest(describer, chosen)
-    bundle.database = bundle.database.append(map_database(chosen, descriptors, root))
+    scan_context = None
+    if bundle.database.scan_context is not None:
+        scan_context = scan_context_matrices(chosen.column("path").tolist())
+    bundle.database = bundle.database.append(map_database(chosen, descriptors, root, scan_context))
     write_bundle(target, bundle)
     if echo is not None:
         echo(f"map now holds {len(bundle.database)} scans: written to {target}")

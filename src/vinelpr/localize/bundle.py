@@ -72,7 +72,9 @@ BUNDLE_FILE = Artefact("map bundle", BUNDLE_FORMAT, BUNDLE_VERSION, BundleError)
 
 @dataclass(frozen=True)
 class MapDatabase:
-    """The mapped scans: descriptors (N, D) float32 and one entry per scan in each column."""
+    """The mapped scans: descriptors (N, D) float32 and one entry per scan in each column;
+    ``scan_context`` (N, R, S) float32, the scans' Scan Context matrices, is there when
+    the map's re-ranking head takes the pairs' Scan Context distance ("sc")."""
 
     descriptors: np.ndarray
     ids: np.ndarray  # int64, unique
@@ -86,6 +88,7 @@ class MapDatabase:
     sensor: np.ndarray
     path: np.ndarray  # scan path relative to the dataset root it came from
     zone: str = ""
+    scan_context: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         descriptors = np.asarray(self.descriptors)
@@ -97,7 +100,13 @@ class MapDatabase:
                 raise BundleError(f"map column {name!r} must have {n} entries")
         if len(np.unique(self.ids)) != n:
             raise BundleError("map scan ids are not unique")
-        for name in ("descriptors", "easting", "northing"):
+        numeric = ["descriptors", "easting", "northing"]
+        if self.scan_context is not None:
+            shape = np.asarray(self.scan_context).shape
+            if len(shape) != 3 or shape[0] != n:
+                raise BundleError(f"map Scan Context matrices must be ({n}, R, S), got {shape}")
+            numeric.append("scan_context")
+        for name in numeric:
             values = np.asarray(getattr(self, name))
             if values.dtype.kind not in "fiu":
                 raise BundleError(f"map column {name!r} is not numeric ({values.dtype})")
@@ -135,12 +144,20 @@ class MapDatabase:
             )
         if len(self) and len(other) and other.zone and self.zone and other.zone != self.zone:
             raise BundleError(f"UTM zone {other.zone} does not match the map's zone {self.zone}")
+        if (self.scan_context is None) != (other.scan_context is None):
+            raise BundleError(
+                "the map and the added scans must both carry Scan Context matrices or "
+                "neither (the map's re-ranking head decides)"
+            )
         start = int(self.ids.max()) + 1 if len(self) else 0
+        names = ["descriptors", "easting", "northing", "timestamp", *_TEXT_COLUMNS]
+        if self.scan_context is not None:
+            names.append("scan_context")
         columns = {
             name: np.concatenate(
                 [np.asarray(getattr(self, name)), np.asarray(getattr(other, name))]
             )
-            for name in ("descriptors", "easting", "northing", "timestamp", *_TEXT_COLUMNS)
+            for name in names
         }
         ids = np.concatenate([self.ids, start + np.arange(len(other), dtype=np.int64)])
         return MapDatabase(ids=ids, zone=self.zone or other.zone, **columns)
@@ -155,6 +172,8 @@ class MapDatabase:
             "timestamp": np.asarray(self.timestamp, dtype=np.int64),
         }
         out.update({name: np.asarray(getattr(self, name), dtype=np.str_) for name in _TEXT_COLUMNS})
+        if self.scan_context is not None:
+            out["scan_context"] = np.ascontiguousarray(self.scan_context, dtype=np.float32)
         return out
 
 

@@ -37,6 +37,7 @@ from vinelpr.localize.latency import StageLatency, stopwatch
 from vinelpr.models import DescriptorSpec, ModelDescriber
 from vinelpr.models.fold import fold_batchnorm
 from vinelpr.preprocess.backbone import ModelInputConfig, preprocess_cloud
+from vinelpr.rerank.geometry import scan_context_of_cloud
 from vinelpr.retrieval import IndexConfig, build_index, rerank_search
 from vinelpr.sparse.workers import set_product_workers
 from vinelpr.utils import set_num_threads
@@ -147,6 +148,12 @@ class Localizer:
             raise LocalizeError("a fused map needs its fusion config and Livox<-Velodyne extrinsic")
         if top_k < 1 or rerank_k < 1:
             raise LocalizeError(f"top_k and rerank_k must be >= 1, got {top_k}, {rerank_k}")
+        self.uses_geometry = bool(getattr(head, "uses_geometry", False))
+        if self.uses_geometry and database.scan_context is None:
+            raise LocalizeError(
+                "the map's re-ranking head takes the pairs' Scan Context distance ('sc'), "
+                "but the map holds no Scan Context matrices; rebuild it with `vinelpr map build`"
+            )
         self.describer = describer
         self.database = database
         self.sensor = sensor
@@ -279,11 +286,15 @@ class Localizer:
             return []
         own: list[dict[str, float]] = []
         inputs = []
+        matrices = []
         for item in queries:
             times: dict[str, float] = {"pairing_fusion": float(item.pairing_ms)}
             points = self._query_cloud(item.livox, item.velodyne, item.cloud, times)
             with stopwatch(times, "preprocess"):
                 inputs.append(preprocess_cloud(points, self.describer.input_config))
+            if self.uses_geometry:  # the query's part of re-ranking: its Scan Context
+                with stopwatch(times, "rerank"):
+                    matrices.append(scan_context_of_cloud(points))
             own.append(times)
         shared: dict[str, float] = {}
         with stopwatch(shared, "forward"):
@@ -294,13 +305,22 @@ class Localizer:
         if self.head is not None:
             with stopwatch(shared, "rerank"):
                 found, scores = rerank_search(
-                    found, descriptors, self.database.descriptors, self.head, self.rerank_k
+                    found,
+                    descriptors,
+                    self.database.descriptors,
+                    self.head,
+                    self.rerank_k,
+                    query_geometry=np.stack(matrices) if matrices else None,
+                    database_geometry=self.database.scan_context,
                 )
         share = {stage: value / len(queries) for stage, value in shared.items()}
-        return [
-            self._match(found, scores, row, item.timestamp, StageLatency(**own[row], **share))
-            for row, item in enumerate(queries)
-        ]
+        matches = []
+        for row, item in enumerate(queries):
+            stages = dict(share)
+            for stage, value in own[row].items():
+                stages[stage] = stages.get(stage, 0.0) + value
+            matches.append(self._match(found, scores, row, item.timestamp, StageLatency(**stages)))
+        return matches
 
     def _match(
         self,

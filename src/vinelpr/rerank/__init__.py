@@ -25,7 +25,9 @@ from vinelpr.rerank.checkpoint import (
 )
 from vinelpr.rerank.head import (
     DEFAULT_HIDDEN,
+    DEFAULT_INPUTS,
     INPUT_NAMES,
+    PAPER_INPUTS,
     HeadComplexity,
     RerankHead,
     canonical_inputs,
@@ -42,10 +44,12 @@ from vinelpr.retrieval.ranking import reorder_top_k, rerank_search
 
 __all__ = [
     "DEFAULT_HIDDEN",
+    "DEFAULT_INPUTS",
     "DEFAULT_K",
     "HEAD_FORMAT",
     "HEAD_FORMAT_VERSION",
     "INPUT_NAMES",
+    "PAPER_INPUTS",
     "POSITIVE_RADIUS",
     "CandidatePairs",
     "HeadComplexity",

@@ -2,7 +2,9 @@
 
 An MLP scores a (query, candidate) descriptor pair: the input is the concatenation of
 ``q`` and ``d`` and optionally ``q*d`` and ``q-d``; Linear(in, 256), ReLU, Linear(256, 64),
-ReLU, Linear(64, 1) gives a logit (probability = sigmoid).
+ReLU, Linear(64, 1) gives a logit (probability = sigmoid). Beyond the paper, ``sc`` adds
+one number, the pair's Scan Context distance (:mod:`vinelpr.rerank.geometry`): a cue of
+the clouds' layout that the pooled descriptors do not keep.
 
 ``blend_weight`` (chosen on validation queries when the head is trained, see
 :mod:`vinelpr.rerank.blend`) mixes the retrieval distance into the candidates' order:
@@ -21,13 +23,28 @@ import torch
 from torch import nn
 
 from vinelpr.rerank.blend import blended_scores
+from vinelpr.rerank.geometry import GEOMETRY_INPUT, pair_geometry
 from vinelpr.retrieval.errors import RetrievalError
 
-__all__ = ["DEFAULT_HIDDEN", "INPUT_NAMES", "HeadComplexity", "RerankHead", "canonical_inputs"]
+__all__ = [
+    "DEFAULT_HIDDEN",
+    "DEFAULT_INPUTS",
+    "INPUT_NAMES",
+    "PAPER_INPUTS",
+    "HeadComplexity",
+    "RerankHead",
+    "canonical_inputs",
+]
 
-#: Feature blocks a head can use, in the order they are concatenated.
-INPUT_NAMES: tuple[str, ...] = ("q", "d", "q*d", "q-d")
+#: Feature blocks a head can use, in the order they are concatenated ("sc": one value).
+INPUT_NAMES: tuple[str, ...] = ("q", "d", "q*d", "q-d", GEOMETRY_INPUT)
+#: The blocks of descriptor width.
+_VECTOR_INPUTS: tuple[str, ...] = ("q", "d", "q*d", "q-d")
 DEFAULT_HIDDEN: tuple[int, ...] = (256, 64)
+#: The paper's head input set, and the default one (beyond the paper: with "sc", which
+#: raised R@1 where the paper's lowered or kept it on queries it never saw; docs/results).
+PAPER_INPUTS: tuple[str, ...] = ("q", "d")
+DEFAULT_INPUTS: tuple[str, ...] = ("q", "d", GEOMETRY_INPUT)
 
 
 def canonical_inputs(inputs: Sequence[str]) -> tuple[str, ...]:
@@ -59,8 +76,9 @@ class HeadComplexity:
 class RerankHead(nn.Module):
     """MLP re-ranker over descriptor pairs.
 
-    ``inputs``: a subset of {"q", "d", "q*d", "q-d"} containing "q" and "d";
-    ``forward(q, d)`` takes (..., D) descriptors and returns logits of shape (...,).
+    ``inputs``: a subset of {"q", "d", "q*d", "q-d", "sc"} containing "q" and "d";
+    ``forward(q, d, geometry)`` takes (..., D) descriptors (and, with "sc", the pairs'
+    (...,) Scan Context distances) and returns logits of shape (...,).
     """
 
     def __init__(
@@ -97,9 +115,17 @@ class RerankHead(nn.Module):
     @property
     def in_features(self) -> int:
         """Width of the concatenated input."""
-        return self.descriptor_dim * len(self.inputs)
+        vectors = sum(name in _VECTOR_INPUTS for name in self.inputs)
+        return self.descriptor_dim * vectors + int(self.uses_geometry)
 
-    def features(self, q: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    @property
+    def uses_geometry(self) -> bool:
+        """Whether the head takes the pairs' Scan Context distance ("sc")."""
+        return GEOMETRY_INPUT in self.inputs
+
+    def features(
+        self, q: torch.Tensor, d: torch.Tensor, geometry: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Concatenated input blocks (..., in_features)."""
         if q.shape != d.shape or q.shape[-1] != self.descriptor_dim:
             raise RetrievalError(
@@ -111,17 +137,43 @@ class RerankHead(nn.Module):
             blocks["q*d"] = q * d
         if "q-d" in self.inputs:
             blocks["q-d"] = q - d
+        if self.uses_geometry:
+            if geometry is None or tuple(geometry.shape) != tuple(q.shape[:-1]):
+                raise RetrievalError(
+                    "this re-ranking head takes the pairs' Scan Context distances ('sc'): "
+                    f"give one per pair, shape {tuple(q.shape[:-1])}, got "
+                    f"{None if geometry is None else tuple(geometry.shape)}"
+                )
+            blocks[GEOMETRY_INPUT] = geometry.to(q.dtype)[..., None]
         return torch.cat([blocks[name] for name in self.inputs], dim=-1)
 
-    def forward(self, q: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, q: torch.Tensor, d: torch.Tensor, geometry: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Logits of ``d`` being the same place as ``q``: shape ``q.shape[:-1]``."""
-        return self.mlp(self.features(q, d)).squeeze(-1)
+        return self.mlp(self.features(q, d, geometry)).squeeze(-1)
 
-    def score_candidates(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    def score_candidates(
+        self,
+        queries: np.ndarray,
+        candidates: np.ndarray,
+        query_geometry: np.ndarray | None = None,
+        candidate_geometry: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Scores (Q, K) in (0, 1) for queries (Q, D) and their candidates (Q, K, D): the
         head's probabilities, blended with the descriptor distance when ``blend_weight``
-        is set (the retrieval-nearest candidate keeps its probability)."""
-        logits = self.candidate_logits(queries, candidates)
+        is set (the retrieval-nearest candidate keeps its probability). A head with "sc"
+        also needs the clouds' Scan Context matrices: queries (Q, R, S), candidates
+        (Q, K, R, S)."""
+        geometry = None
+        if self.uses_geometry:
+            if query_geometry is None or candidate_geometry is None:
+                raise RetrievalError(
+                    "this re-ranking head takes the pairs' Scan Context distances ('sc'): "
+                    "give the Scan Context matrices of the queries and their candidates"
+                )
+            geometry = pair_geometry(np.asarray(query_geometry)[:, None], candidate_geometry)
+        logits = self.candidate_logits(queries, candidates, geometry)
         if self.blend_weight > 0:
             distances = np.linalg.norm(
                 np.asarray(candidates, np.float64) - np.asarray(queries, np.float64)[:, None, :],
@@ -130,8 +182,11 @@ class RerankHead(nn.Module):
             logits = blended_scores(logits, distances, self.blend_weight)
         return 1.0 / (1.0 + np.exp(-np.clip(logits, -700.0, 700.0)))
 
-    def candidate_logits(self, queries: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-        """Logits (Q, K) float64 for queries (Q, D) and their candidates (Q, K, D)."""
+    def candidate_logits(
+        self, queries: np.ndarray, candidates: np.ndarray, geometry: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Logits (Q, K) float64 for queries (Q, D) and their candidates (Q, K, D), with
+        the pairs' (Q, K) Scan Context distances for a head with "sc"."""
         q = np.asarray(queries, dtype=np.float32)
         c = np.asarray(candidates, dtype=np.float32)
         if q.ndim != 2 or c.ndim != 3 or c.shape[0] != q.shape[0] or c.shape[2] != q.shape[1]:
@@ -146,7 +201,10 @@ class RerankHead(nn.Module):
             with torch.no_grad():
                 qt = torch.from_numpy(q).to(parameter.device)
                 ct = torch.from_numpy(c).to(parameter.device)
-                logits = self(qt[:, None, :].expand_as(ct), ct)
+                gt = None
+                if geometry is not None:
+                    gt = torch.from_numpy(np.asarray(geometry, np.float32)).to(parameter.device)
+                logits = self(qt[:, None, :].expand_as(ct), ct, gt)
         finally:
             self.train(was_training)
         return logits.double().cpu().numpy()

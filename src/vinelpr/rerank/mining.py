@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from vinelpr.rerank.geometry import pair_geometry
 from vinelpr.retrieval.errors import RetrievalError
 from vinelpr.retrieval.index import IndexConfig, build_index
 from vinelpr.retrieval.sets import DescriptorSet
@@ -39,7 +40,8 @@ class CandidatePairs:
     ``database_descriptors``; ``rank`` is the candidate's 0-based place in the query's
     top-K, ``metres`` its GPS distance to the query, ``distance`` its descriptor
     (Euclidean) distance and ``label`` 1.0 (same place) or 0.0 (other place). Pairs are
-    sorted by query, then rank.
+    sorted by query, then rank. ``geometry``: the pairs' Scan Context distances, when
+    both descriptor sets carried Scan Context matrices (else None).
     """
 
     query: np.ndarray
@@ -56,6 +58,7 @@ class CandidatePairs:
     positive_radius: float
     negative_radius: float | None
     queries_with_positive: int
+    geometry: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.label)
@@ -107,7 +110,9 @@ def mine_candidates(
 
     ``queries.runs`` / ``database.runs`` identify each row's run (``DescriptorSet.
     from_manifest`` fills them as dataset/site/campaign/run). ``across_campaigns``
-    lets the other campaigns' runs join the database.
+    lets the other campaigns' runs join the database. When both sets carry Scan Context
+    matrices (``DescriptorSet.geometry``), every pair gets its Scan Context distance
+    (:func:`vinelpr.rerank.geometry.pair_geometry`).
     """
     database = queries if database is None else database
     if int(k) < 1:
@@ -159,6 +164,10 @@ def mine_candidates(
     if negative_radius is not None:
         keep = positive | (metres > negative_radius)
     order = np.lexsort((rank[keep], query[keep]))
+    geometry = None
+    if queries.geometry is not None and database.geometry is not None:
+        chosen_q, chosen_c = query[keep][order], candidate[keep][order]
+        geometry = pair_geometry(queries.geometry[chosen_q], database.geometry[chosen_c])
     return CandidatePairs(
         query=query[keep][order],
         candidate=candidate[keep][order],
@@ -174,4 +183,5 @@ def mine_candidates(
         positive_radius=float(positive_radius),
         negative_radius=None if negative_radius is None else float(negative_radius),
         queries_with_positive=len(np.unique(query[positive])),
+        geometry=geometry,
     )

@@ -19,7 +19,8 @@ import numpy as np
 import torch
 
 from vinelpr.rerank.blend import blend_grid, blend_recall_at_1, choose_blend
-from vinelpr.rerank.head import RerankHead
+from vinelpr.rerank.geometry import GEOMETRY_INPUT
+from vinelpr.rerank.head import RerankHead, canonical_inputs
 from vinelpr.rerank.metrics import roc_auc
 from vinelpr.rerank.mining import DEFAULT_K, POSITIVE_RADIUS, CandidatePairs, mine_candidates
 from vinelpr.retrieval.errors import RetrievalError
@@ -150,6 +151,14 @@ def _check_pairs(pairs: CandidatePairs, what: str) -> None:
         raise RetrievalError(f"{what} candidate indices do not belong to their descriptors")
 
 
+def _check_geometry(head: RerankHead, pairs: CandidatePairs, what: str) -> None:
+    if head.uses_geometry and pairs.geometry is None:
+        raise RetrievalError(
+            f"the re-ranking head takes the pairs' Scan Context distances ('sc'), but the "
+            f"{what} pairs were mined without Scan Context matrices"
+        )
+
+
 class _PairTensors:
     """The pairs' descriptors and labels on the training device."""
 
@@ -161,9 +170,13 @@ class _PairTensors:
         self.query = torch.from_numpy(pairs.query).to(device)
         self.candidate = torch.from_numpy(pairs.candidate).to(device)
         self.labels = torch.from_numpy(pairs.label).to(device)
+        self.geometry = None
+        if pairs.geometry is not None:
+            self.geometry = torch.from_numpy(np.asarray(pairs.geometry, np.float32)).to(device)
 
     def logits(self, head: RerankHead, rows: torch.Tensor) -> torch.Tensor:
-        return head(self.queries[self.query[rows]], self.database[self.candidate[rows]])
+        geometry = None if self.geometry is None else self.geometry[rows]
+        return head(self.queries[self.query[rows]], self.database[self.candidate[rows]], geometry)
 
     def predict(self, head: RerankHead, batch: int) -> np.ndarray:
         out = []
@@ -181,6 +194,7 @@ def pair_logits(
     head: RerankHead, pairs: CandidatePairs, batch_size: int = 1024, device: str = "cpu"
 ) -> np.ndarray:
     """The head's logit (float64) for every pair of ``pairs``, in batches."""
+    _check_geometry(head, pairs, "scored")
     return _PairTensors(pairs, torch.device(device)).predict(head.to(device), batch_size)
 
 
@@ -215,6 +229,9 @@ def train_head(
     dim = candidates.query_descriptors.shape[1]
     model = head if head is not None else _new_head(dim, inputs, cfg.seed)
     model = model.to(device)
+    _check_geometry(model, candidates, "training")
+    if validation is not None:
+        _check_geometry(model, validation, "validation")
     train = _PairTensors(candidates, device)
     val = _PairTensors(validation, device) if validation is not None else None
     pos_weight = candidates.negatives / candidates.positives if cfg.balance else 1.0
@@ -305,17 +322,25 @@ def train_rerank_head(
     across_campaigns: bool = False,
     config: RerankTrainConfig | None = None,
     index: IndexConfig | str | None = None,
+    geometry: np.ndarray | None = None,
 ) -> tuple[RerankHead, RerankTrainReport]:
     """Mine candidates and train a head on them.
 
-    ``descriptors[i]`` belongs to ``manifest`` row ``i``. The training ``queries``
+    ``descriptors[i]`` (and, for a head with "sc", the Scan Context matrix
+    ``geometry[i]``) belongs to ``manifest`` row ``i``. The training ``queries``
     (default: all of ``manifest``) and the ``validation`` queries (optional, for early
     stopping and the blend weight) retrieve from ``database`` (default: all of
     ``manifest``), each from the other runs of its campaign. The head records the scan
     keys of both query sets, so that evaluation refuses test queries it has seen.
     """
-    base = DescriptorSet.from_manifest(manifest, descriptors, database)
-    train = DescriptorSet.from_manifest(manifest, descriptors, queries)
+    if GEOMETRY_INPUT in canonical_inputs(inputs) and geometry is None:
+        raise RetrievalError(
+            "a re-ranking head with 'sc' needs the scans' Scan Context matrices (geometry)"
+        )
+    if GEOMETRY_INPUT not in canonical_inputs(inputs):
+        geometry = None  # the pairs' Scan Context distances would go unused
+    base = DescriptorSet.from_manifest(manifest, descriptors, database, geometry)
+    train = DescriptorSet.from_manifest(manifest, descriptors, queries, geometry)
     mine = dict(
         k=k,
         positive_radius=positive_radius,
@@ -326,7 +351,7 @@ def train_rerank_head(
     keys = [train.keys]
     source = "given"
     if validation is not None and len(validation):
-        held = DescriptorSet.from_manifest(manifest, descriptors, validation)
+        held = DescriptorSet.from_manifest(manifest, descriptors, validation, geometry)
     else:
         train, held = split_validation_blocks(train)
         source = (

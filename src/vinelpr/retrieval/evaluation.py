@@ -159,7 +159,14 @@ def evaluate_pairs(
         reranked = scores = None
         if rerank_head is not None and len(db) and len(q):
             new, scores = rerank_search(
-                found, q.descriptors, db.descriptors, rerank_head, rerank_k, rerank_batch
+                found,
+                q.descriptors,
+                db.descriptors,
+                rerank_head,
+                rerank_k,
+                rerank_batch,
+                q.geometry,
+                db.geometry,
             )
             reranked = evaluate_ranking(
                 new.ids,
@@ -189,9 +196,13 @@ def evaluate_pairs(
 
 
 def protocol_pairs(
-    manifest: Manifest, descriptors: np.ndarray, pairs: Sequence[EvalPair]
+    manifest: Manifest,
+    descriptors: np.ndarray,
+    pairs: Sequence[EvalPair],
+    geometry: np.ndarray | None = None,
 ) -> list[DescriptorPair]:
-    """Descriptor pairs of a protocol's manifest pairs (``descriptors[i]`` = manifest row i)."""
+    """Descriptor pairs of a protocol's manifest pairs (``descriptors[i]`` = manifest row
+    i; so is ``geometry[i]``, the optional Scan Context matrices)."""
     lookup = ManifestLookup(manifest)
     out = []
     for pair in pairs:
@@ -200,8 +211,12 @@ def protocol_pairs(
             raise RetrievalError(
                 f"pair {pair.name!r}: positions in several UTM zones {sorted(zones)}"
             )
-        database = DescriptorSet.from_rows(manifest, descriptors, lookup.rows(pair.database))
-        queries = DescriptorSet.from_rows(manifest, descriptors, lookup.rows(pair.queries))
+        database = DescriptorSet.from_rows(
+            manifest, descriptors, lookup.rows(pair.database), geometry
+        )
+        queries = DescriptorSet.from_rows(
+            manifest, descriptors, lookup.rows(pair.queries), geometry
+        )
         age = None if pair.min_age_s is None else round(pair.min_age_s * 1e9)
         out.append(DescriptorPair(pair.name, database, queries, min_age_ns=age))
     return out
@@ -211,9 +226,11 @@ def evaluate_protocol(
     manifest: Manifest,
     descriptors: np.ndarray,
     pairs: Sequence[EvalPair],
+    geometry: np.ndarray | None = None,
     **options: Any,
 ) -> EvaluationResult:
     """Evaluate a protocol's pairs (e.g. ``tempo_vine_test_pairs(manifest)``) with the
-    descriptors of ``manifest`` (``descriptors[i]`` = row i); ``options`` as in
+    descriptors of ``manifest`` (``descriptors[i]`` = row i) and, for a head with "sc",
+    its rows' Scan Context matrices ``geometry``; ``options`` as in
     :func:`evaluate_pairs`."""
-    return evaluate_pairs(protocol_pairs(manifest, descriptors, pairs), **options)
+    return evaluate_pairs(protocol_pairs(manifest, descriptors, pairs, geometry), **options)

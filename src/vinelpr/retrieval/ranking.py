@@ -3,7 +3,9 @@
 A *candidate scorer* is anything with ``score_candidates(queries, candidates)``:
 queries (Q, D), candidates (Q, K, D) -> (Q, K) scores, higher meaning more likely the
 same place (:class:`vinelpr.rerank.RerankHead` is one). Only the first ``k`` ranks are
-re-ordered; ranks beyond ``k`` are unchanged.
+re-ordered; ranks beyond ``k`` are unchanged. A scorer whose ``uses_geometry`` is true
+also takes the Scan Context matrices of the queries (Q, R, S) and of their candidates
+(Q, K, R, S).
 """
 
 from __future__ import annotations
@@ -50,16 +52,35 @@ def score_top_k(
     ids: np.ndarray,
     k: int,
     batch: int = 1024,
+    query_geometry: np.ndarray | None = None,
+    database_geometry: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Scores (Q, k) of the first ``k`` retrieved candidates (NaN where the id is -1)."""
+    """Scores (Q, k) of the first ``k`` retrieved candidates (NaN where the id is -1);
+    the Scan Context matrices are passed on to a scorer that uses them."""
     k = min(int(k), ids.shape[1])
     scores = np.full((len(ids), k), np.nan)
     if k == 0 or len(database_descriptors) == 0:
         return scores
+    geometric = bool(getattr(scorer, "uses_geometry", False))
+    if geometric and (query_geometry is None or database_geometry is None):
+        raise RetrievalError(
+            "the re-ranking head takes the pairs' Scan Context distances ('sc'): the "
+            "queries and the database need their Scan Context matrices"
+        )
     for lo in range(0, len(ids), max(1, int(batch))):
         block = ids[lo : lo + batch, :k]
         candidates = database_descriptors[np.maximum(block, 0)]
-        out = np.asarray(scorer.score_candidates(query_descriptors[lo : lo + batch], candidates))
+        queries = query_descriptors[lo : lo + batch]
+        if geometric:
+            out = scorer.score_candidates(  # type: ignore[call-arg]
+                queries,
+                candidates,
+                query_geometry[lo : lo + batch],
+                database_geometry[np.maximum(block, 0)],
+            )
+        else:
+            out = scorer.score_candidates(queries, candidates)
+        out = np.asarray(out)
         if out.shape != block.shape:
             raise RetrievalError(f"scorer returned shape {out.shape}, expected {block.shape}")
         scores[lo : lo + batch] = np.where(block >= 0, out, np.nan)
@@ -73,10 +94,21 @@ def rerank_search(
     scorer: CandidateScorer,
     k: int = 25,
     batch: int = 1024,
+    query_geometry: np.ndarray | None = None,
+    database_geometry: np.ndarray | None = None,
 ) -> tuple[SearchResult, np.ndarray]:
     """Re-order the first ``k`` neighbours of ``found`` by the scorer; returns the new
     result (distances follow their ids) and the (Q, k) scores in the new order."""
-    scores = score_top_k(scorer, query_descriptors, database_descriptors, found.ids, k, batch)
+    scores = score_top_k(
+        scorer,
+        query_descriptors,
+        database_descriptors,
+        found.ids,
+        k,
+        batch,
+        query_geometry,
+        database_geometry,
+    )
     ids, order = reorder_top_k(found.ids, scores, k)
     distances = np.take_along_axis(found.distances, order, axis=1)
     reordered = np.take_along_axis(scores, order[:, : scores.shape[1]], axis=1)

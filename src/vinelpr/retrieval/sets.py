@@ -56,11 +56,24 @@ def _column(values: object, length: int, name: str, dtype: type, default: object
     return array
 
 
+def _geometry(values: np.ndarray | None, length: int) -> np.ndarray | None:
+    if values is None:
+        return None
+    array = np.asarray(values, dtype=np.float32)
+    if array.ndim != 3 or len(array) != length:
+        raise RetrievalError(
+            f"Scan Context matrices must be ({length}, rings, sectors), got {array.shape}"
+        )
+    return array
+
+
 @dataclass(frozen=True)
 class DescriptorSet:
     """Descriptors (N, D) float32 with per-row ``positions`` (N, 2) metres, ``timestamps``
     (int64 ns), ``runs`` (run identity, for mining across runs), ``labels`` (e.g. scan
-    paths) and ``keys`` (int64 scan identities, see :func:`scan_keys`; 0 when unknown)."""
+    paths) and ``keys`` (int64 scan identities, see :func:`scan_keys`; 0 when unknown).
+    ``geometry``: optional per-row Scan Context matrices (N, R, S) for a re-ranking head
+    that takes the pairs' Scan Context distance."""
 
     descriptors: np.ndarray
     positions: np.ndarray
@@ -68,6 +81,7 @@ class DescriptorSet:
     runs: np.ndarray
     labels: np.ndarray
     keys: np.ndarray
+    geometry: np.ndarray | None = None
 
     @classmethod
     def from_arrays(
@@ -79,6 +93,7 @@ class DescriptorSet:
         runs: Sequence[str] | np.ndarray | None = None,
         labels: Sequence[str] | np.ndarray | None = None,
         keys: np.ndarray | None = None,
+        geometry: np.ndarray | None = None,
     ) -> DescriptorSet:
         """Validate raw arrays; missing columns get defaults (run "", label = row number)."""
         desc = as_descriptors(descriptors, "descriptors")
@@ -92,28 +107,40 @@ class DescriptorSet:
             runs=_column(runs, n, "runs", np.str_, ""),
             labels=_column(label_values, n, "labels", np.str_, ""),
             keys=_column(keys, n, "keys", np.int64, 0),
+            geometry=_geometry(geometry, n),
         )
 
     @classmethod
     def from_manifest(
-        cls, manifest: Manifest, descriptors: np.ndarray, subset: Manifest | None = None
+        cls,
+        manifest: Manifest,
+        descriptors: np.ndarray,
+        subset: Manifest | None = None,
+        geometry: np.ndarray | None = None,
     ) -> DescriptorSet:
-        """The rows of ``subset`` (default: all of ``manifest``), with descriptors taken
-        from ``descriptors`` aligned with ``manifest`` (``descriptors[i]`` = row ``i``)."""
+        """The rows of ``subset`` (default: all of ``manifest``), with descriptors (and
+        optional Scan Context matrices) taken from arrays aligned with ``manifest``
+        (``descriptors[i]`` = row ``i``)."""
         rows = np.arange(len(manifest)) if subset is None else manifest_rows(manifest, subset)
-        return cls.from_rows(manifest, descriptors, rows)
+        return cls.from_rows(manifest, descriptors, rows, geometry)
 
     @classmethod
     def from_rows(
-        cls, manifest: Manifest, descriptors: np.ndarray, rows: np.ndarray
+        cls,
+        manifest: Manifest,
+        descriptors: np.ndarray,
+        rows: np.ndarray,
+        geometry: np.ndarray | None = None,
     ) -> DescriptorSet:
-        """Manifest rows ``rows`` (integer indices) with their descriptors."""
+        """Manifest rows ``rows`` (integer indices) with their descriptors (and optional
+        Scan Context matrices, aligned with ``manifest`` as the descriptors are)."""
         desc = as_descriptors(descriptors, "descriptors")
         if len(desc) != len(manifest):
             raise RetrievalError(
                 f"{len(desc)} descriptors for a manifest of {len(manifest)} rows; "
                 "descriptors[i] must belong to manifest row i"
             )
+        geometry = _geometry(geometry, len(manifest))
         rows = np.asarray(rows, dtype=np.int64)
         chosen = manifest.select(rows)
         return cls(
@@ -123,6 +150,7 @@ class DescriptorSet:
             runs=_join_columns(chosen, RUN_COLUMNS),
             labels=np.asarray(chosen.path, dtype=np.str_),
             keys=scan_keys(chosen),
+            geometry=None if geometry is None else geometry[rows],
         )
 
     def __len__(self) -> int:
@@ -147,6 +175,7 @@ class DescriptorSet:
             self.runs[index],
             self.labels[index],
             self.keys[index],
+            None if self.geometry is None else self.geometry[index],
         )
 
 

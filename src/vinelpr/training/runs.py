@@ -25,7 +25,8 @@ from vinelpr.errors import ConfigError
 from vinelpr.locking import held, lock_file, lock_folder
 from vinelpr.models import DescriptorSpec, ModelDescriber, describe_manifest, load_checkpoint
 from vinelpr.preprocess.backbone import ModelInputConfig
-from vinelpr.rerank import RerankTrainConfig, save_head, train_rerank_head
+from vinelpr.rerank import DEFAULT_INPUTS, RerankTrainConfig, save_head, train_rerank_head
+from vinelpr.rerank.geometry import GEOMETRY_INPUT, scan_context_cached
 from vinelpr.rerank.queries import head_queries
 from vinelpr.retrieval.errors import RetrievalError
 from vinelpr.training.config import TrainingRunConfig
@@ -40,6 +41,7 @@ __all__ = [
     "load_run",
     "load_scans",
     "resolve_run_folder",
+    "scan_context_cached_for",
     "test_zone_centres",
     "train_run_rerank_head",
     "training_scans",
@@ -206,6 +208,14 @@ def describe_cached(
     return descriptors
 
 
+def scan_context_cached_for(
+    loaded: LoadedRun, manifest: Manifest, progress: bool = False
+) -> np.ndarray:
+    """The Scan Context matrices of every row of ``manifest`` (for a re-ranking head
+    with "sc"), cached in the run folder beside the descriptors."""
+    return scan_context_cached(manifest, loaded.run_dir / "descriptors", progress=progress)
+
+
 def _read_descriptor_cache(cache: Path, rows: int) -> np.ndarray | None:
     if not cache.is_file():
         return None
@@ -242,7 +252,7 @@ def train_run_rerank_head(
     *,
     data_root: Path | None = None,
     sensor: str | None = None,
-    inputs: Sequence[str] = ("q", "d"),
+    inputs: Sequence[str] = DEFAULT_INPUTS,
     k: int = 25,
     steps: int = 3000,
     batch_size: int = 1024,
@@ -260,7 +270,9 @@ def train_run_rerank_head(
 ) -> Path:
     """Mine candidates among the run's training-run scans, train a head, save it beside the
     run (the run folder and the head file are locked meanwhile; ``force`` breaks stale
-    locks). ``mining``: the query source (:mod:`vinelpr.rerank.queries`);
+    locks). ``inputs``: the head's input set (default: the paper's q, d and the pair's
+    Scan Context distance, :data:`vinelpr.rerank.DEFAULT_INPUTS`). ``mining``: the
+    query source (:mod:`vinelpr.rerank.queries`);
     ``negative_radius``: skip candidates between 5 m and it (default: all negative);
     ``blend``: order by the head's logit blended with the retrieval distance (weight
     chosen on validation, away from retrieval's order only with ``blend_evidence``
@@ -324,6 +336,9 @@ def _train_head(
     echo(split.note)
     # the whole scan set is described once and shared with `evaluate` (same cache entry)
     descriptors = describe_cached(loaded, manifest, echo)
+    geometry = None
+    if GEOMETRY_INPUT in settings["inputs"]:
+        geometry = scan_context_cached_for(loaded, manifest)
     across = bool(settings["across_campaigns"])
 
     def fit(across_campaigns: bool):
@@ -339,6 +354,7 @@ def _train_head(
             negative_radius=settings["negative_radius"],
             across_campaigns=across_campaigns,
             config=config,
+            geometry=geometry,
         )
 
     try:
