@@ -15,9 +15,11 @@ from vinelpr.experiments.realism import (
     _negatives_closer,
     aliasing_figures,
     point_figures,
+    revisit_repeatability,
     write_realism,
 )
 from vinelpr.io import read_cloud
+from vinelpr.models import ScanContext
 
 
 class _FixedDistances:
@@ -96,6 +98,28 @@ def test_aliasing_recall_equals_a_brute_force_scan_context(tiny_sim_root: Path) 
         assert 0.0 <= fig.negatives_closer_share <= 100.0 or np.isnan(fig.negatives_closer_share)
 
 
+def test_revisit_repeatability_by_hand() -> None:
+    """Query 0 revisits database scan 1 (1 m away) rotated by 5 sectors with one changed
+    near bin and one far bin emptied; query 1 has no scan within 1.5 m."""
+    rng = np.random.default_rng(0)
+    database = rng.uniform(1.0, 3.0, (2, 20, 60)).astype(np.float32)
+    query = np.roll(database[1], -5, axis=1)[None].copy()
+    query[0, 1, 7] += 0.6  # ring 1 (4-8 m): near
+    query[0, 10, 20] = 0.0  # ring 10: far, now empty
+    query = np.concatenate([query, database[:1]])
+    query_xy = np.array([[1.0, 0.0], [50.0, 0.0]])
+    database_xy = np.array([[-20.0, 0.0], [0.0, 0.0]])
+    pairs, near, far, mismatch = revisit_repeatability(
+        ScanContext(), query, database, query_xy, database_xy
+    )
+    assert pairs == 1
+    assert near == pytest.approx(0.6 / (3 * 60), abs=1e-6)  # one of 180 near bins differs
+    assert far == pytest.approx(0.0, abs=1e-6)  # the 17 x 60 - 1 bins occupied in both agree
+    assert mismatch == pytest.approx(100.0 / (17 * 60))
+    none = revisit_repeatability(ScanContext(), query, database, query_xy + 100, database_xy)
+    assert none[0] == 0 and np.isnan(none[1])
+
+
 def test_write_realism_writes_json_and_tables(tiny_sim_root: Path, tmp_path: Path) -> None:
     import shutil
 
@@ -106,3 +130,5 @@ def test_write_realism_writes_json_and_tables(tiny_sim_root: Path, tmp_path: Pat
     assert {p["sensor"] for p in data["points"]} == {"livox", "velodyne"}
     assert data["aliasing"] and all("negatives_closer_share" in a for a in data["aliasing"])
     assert "points per frame" in text and "place aliasing" in text
+    assert "revisit repeatability" in text
+    assert all(a["revisits"] > 0 and a["revisit_height_far_m"] >= 0 for a in data["aliasing"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -220,3 +221,19 @@ def test_database_append_shifts_ids_and_checks_dimension() -> None:
     assert joined.descriptors[:4].tobytes() == first.descriptors.tobytes()
     with pytest.raises(BundleError, match="dimension"):
         first.append(_database(np.ones((2, 3))))
+
+
+def test_scan_context_matrices_round_trip_and_are_checked(
+    bundle: MapBundle, tmp_path: Path
+) -> None:
+    matrices = np.random.default_rng(0).uniform(0, 3, (12, 20, 60)).astype(np.float32)
+    with_sc = replace(bundle, database=replace(bundle.database, scan_context=matrices))
+    back = read_bundle(write_bundle(tmp_path / "sc.vlmap", with_sc))
+    np.testing.assert_array_equal(back.database.scan_context, matrices)
+    assert read_bundle(write_bundle(tmp_path / "plain.vlmap", bundle)).database.scan_context is None
+    bad = matrices.copy()
+    bad[3, 2, 1] = np.nan
+    with pytest.raises(BundleError, match="NaN or infinite scan_context"):
+        replace(bundle.database, scan_context=bad)
+    with pytest.raises(BundleError, match=r"must be \(12, R, S\)"):
+        replace(bundle.database, scan_context=matrices[:5])

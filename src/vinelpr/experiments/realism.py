@@ -9,7 +9,12 @@ to:
   (the TEMPO-VINE protocol, per campaign), and the share of negatives (database scans
   more than 13 m away) that are closer to the query in Scan Context distance than the
   query's median positive (within 5 m). A site where every scan sees its own landmark
-  has a share near 0; rows that repeat push it up.
+  has a share near 0; rows that repeat push it up;
+- **revisit repeatability** of the Scan Context bins: for each run2 query with a
+  database scan within 1.5 m, the two matrices aligned in yaw, the mean height
+  difference of the bins occupied in both, within and beyond 12 m, and the share of
+  the bins beyond 12 m occupied in one drive and not the other. How well a sensor sees
+  the same place twice, which the descriptor and the re-ranking head both rely on.
 """
 
 from __future__ import annotations
@@ -43,6 +48,9 @@ __all__ = [
 SPLIT_RANGE_M = 10.0
 POSITIVE_RADIUS_M = 5.0
 NEGATIVE_RADIUS_M = 13.0
+REVISIT_RADIUS_M = 1.5
+#: Scan Context rings within this range count as near (3 of 20 rings of 4 m at 80 m).
+REVISIT_NEAR_M = 12.0
 Progress = Callable[[str], None]
 
 
@@ -72,6 +80,10 @@ class AliasingFigures:
     recall_at_1: float
     recall_at_1pct: float
     negatives_closer_share: float
+    revisits: int = 0
+    revisit_height_near_m: float = float("nan")
+    revisit_height_far_m: float = float("nan")
+    revisit_mismatch_far: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -144,6 +156,42 @@ def _negatives_closer(
     return 100.0 * float(np.mean(shares)) if shares else float("nan")
 
 
+def revisit_repeatability(
+    scan_context: ScanContext,
+    query_desc: np.ndarray,
+    database_desc: np.ndarray,
+    query_xy: np.ndarray,
+    database_xy: np.ndarray,
+) -> tuple[int, float, float, float]:
+    """(revisits, mean |height difference| within and beyond :data:`REVISIT_NEAR_M` of
+    the bins occupied in both, percent of the far bins occupied in only one) over the
+    queries with a database scan within :data:`REVISIT_RADIUS_M` (its nearest), each
+    pair aligned by the Scan Context yaw search."""
+    if not len(query_desc) or not len(database_desc):
+        return 0, float("nan"), float("nan"), float("nan")
+    metres = np.linalg.norm(query_xy[:, None, :] - database_xy[None], axis=-1)
+    nearest = metres.argmin(axis=1)
+    close = metres[np.arange(len(metres)), nearest] <= REVISIT_RADIUS_M
+    if not close.any():
+        return 0, float("nan"), float("nan"), float("nan")
+    query = query_desc[close]
+    partner = database_desc[nearest[close]]
+    _, shifts = scan_context.pair_distances(query, partner)
+    aligned = np.stack([np.roll(m, int(s), axis=1) for m, s in zip(partner, shifts, strict=True)])
+    rings = query.shape[1]
+    near_rings = round(REVISIT_NEAR_M / scan_context.config.max_range * rings)
+    both = (query > 0) & (aligned > 0)
+    gap = np.abs(query - aligned)
+
+    def mean_gap(part: slice) -> float:
+        chosen = both[:, part]
+        return float(gap[:, part][chosen].mean()) if chosen.any() else float("nan")
+
+    far = slice(near_rings, rings)
+    mismatch = 100.0 * float(((query[:, far] > 0) != (aligned[:, far] > 0)).mean())
+    return int(close.sum()), mean_gap(slice(0, near_rings)), mean_gap(far), mismatch
+
+
 def aliasing_figures(
     manifest: Manifest,
     max_share_queries: int = 100,
@@ -182,6 +230,13 @@ def aliasing_figures(
                 pair.queries.positions()[chosen, None, :] - pair.database.positions()[None], axis=-1
             )
             share = _negatives_closer(scan_context, q_desc[chosen], db_desc, metres)
+            revisits = revisit_repeatability(
+                scan_context,
+                q_desc,
+                db_desc,
+                pair.queries.positions(),
+                pair.database.positions(),
+            )
             stage = str(pair.queries.unique("stage")[0])
             out.append(
                 AliasingFigures(
@@ -193,6 +248,10 @@ def aliasing_figures(
                     recall_at_1=float(ranking.recall_at_1),
                     recall_at_1pct=float(ranking.recall_at_1pct),
                     negatives_closer_share=share,
+                    revisits=revisits[0],
+                    revisit_height_near_m=revisits[1],
+                    revisit_height_far_m=revisits[2],
+                    revisit_mismatch_far=revisits[3],
                 )
             )
     return out
@@ -237,6 +296,21 @@ def format_realism(report: RealismReport) -> str:
         lines.append(
             f"{a.sensor:<10}{a.stage:<14}{a.campaign:>9}{a.queries:>9}{a.recall_at_1:>8.1f}"
             f"{a.recall_at_1pct:>8.1f}{a.negatives_closer_share:>8.1f}%"
+        )
+    lines += [
+        "",
+        f"revisit repeatability: run2 scans within {REVISIT_RADIUS_M:g} m of a database scan, "
+        "Scan Context bins aligned in yaw; |dh| = mean height difference of the bins "
+        f"occupied in both, 'one only' = share of the bins beyond {REVISIT_NEAR_M:g} m "
+        "occupied in one drive only",
+        f"{'sensor':<10}{'stage':<14}{'campaign':>9}{'pairs':>7}"
+        f"{'|dh| near':>11}{'|dh| far':>10}{'one only':>10}",
+    ]
+    for a in report.aliasing:
+        lines.append(
+            f"{a.sensor:<10}{a.stage:<14}{a.campaign:>9}{a.revisits:>7}"
+            f"{a.revisit_height_near_m:>9.2f} m{a.revisit_height_far_m:>8.2f} m"
+            f"{a.revisit_mismatch_far:>9.1f}%"
         )
     return "\n".join(lines)
 
