@@ -190,17 +190,22 @@ class ScanContext:
         nb = np.linalg.norm(b, axis=-2)
         au = np.divide(a, na[..., None, :], out=np.zeros_like(a), where=na[..., None, :] > 0)
         bu = np.divide(b, nb[..., None, :], out=np.zeros_like(b), where=nb[..., None, :] > 0)
-        cols = np.arange(sectors)
-        partner = (cols - shifts[..., None]) % sectors  # (..., W, S): column j - s of b
-        lead = np.broadcast_shapes(au.shape[:-2], bu.shape[:-2], partner.shape[:-2])
-        bu = np.broadcast_to(bu, (*lead, rings, sectors))
-        nb = np.broadcast_to(nb, (*lead, sectors))
-        partner = np.broadcast_to(partner, (*lead, *partner.shape[-2:]))
-        gathered = np.take_along_axis(
-            bu[..., None, :, :], partner[..., :, None, :], axis=-1
-        )  # (..., W, R, S)
+        lead = np.broadcast_shapes(au.shape[:-2], bu.shape[:-2], shifts.shape[:-1])
+        width = shifts.shape[-1]
+        # start[..., w]: where np.roll(b, s)'s column 0 lies in [b | b] (column j - s of b)
+        start = np.broadcast_to((-shifts) % sectors, (*lead, width)).reshape(-1, width)
+        flat = np.broadcast_to(bu, (*lead, rings, sectors)).reshape(-1, rings, sectors)
+        windows = np.lib.stride_tricks.sliding_window_view(
+            np.concatenate([flat, flat], axis=-1), sectors, axis=-1
+        )  # (L, R, S + 1, S) views: windows[l, r, t, j] = b[l, r, (t + j) % S]
+        rows = np.arange(len(flat))[:, None]
+        gathered = windows[rows, :, start].reshape(*lead, width, rings, sectors)
+        occupied = np.broadcast_to(nb > 0, (*lead, sectors)).reshape(-1, sectors)
+        occupied = np.lib.stride_tricks.sliding_window_view(
+            np.concatenate([occupied, occupied], axis=-1), sectors, axis=-1
+        )[rows, start].reshape(*lead, width, sectors)
         sim = np.einsum("...rj,...wrj->...wj", au, gathered)
-        valid = (na > 0)[..., None, :] & np.take_along_axis(nb[..., None, :] > 0, partner, -1)
+        valid = (na > 0)[..., None, :] & occupied
         count = valid.sum(axis=-1)
         mean = np.where(count > 0, (sim * valid).sum(axis=-1) / np.maximum(count, 1), 0.0)
         return 1.0 - mean

@@ -11,6 +11,17 @@ Typical use::
     save_head("runs/x/rerank.pt", head)
     result = evaluate_protocol(manifest, descriptors, tempo_vine_test_pairs(manifest),
                                rerank_head=load_head("runs/x/rerank.pt"))
+
+    # the default head of `vinelpr rerank train` (beyond the paper) also takes each
+    # pair's Scan Context distance, from the scans' Scan Context matrices
+    from vinelpr.rerank import DEFAULT_INPUTS
+    from vinelpr.rerank.geometry import scan_context_matrices
+
+    geometry = scan_context_matrices(manifest.column("path").tolist())
+    head, report = train_rerank_head(manifest, descriptors, train, train,
+                                     inputs=DEFAULT_INPUTS, geometry=geometry)
+    result = evaluate_protocol(manifest, descriptors, tempo_vine_test_pairs(manifest),
+                               geometry, rerank_head=head)
 """
 
 from __future__ import annotations
