@@ -101,6 +101,11 @@ def test_transductive_diagnostic_cli_splits_every_query(trained_run: Path) -> No
     assert name == "campaign 05"
     assert figures.fitted_queries + figures.held_queries + figures.dropped_queries == queries
     assert f"{figures.retrieval_held:.2f}" in result.output  # same seed, same figures
+    # the diagnostic reads the paper's descriptor inputs only: 'sc' is refused, clearly
+    refused = CliRunner().invoke(
+        main, ["rerank", "transductive", str(trained_run), "--inputs", "q,d,sc"]
+    )
+    assert refused.exit_code == 1 and "leave out 'sc'" in refused.output
 
 
 def test_descriptors_are_cached_and_match_a_fresh_pass(trained_run: Path) -> None:
