@@ -28,6 +28,7 @@ from vinelpr.preprocess.backbone import ModelInputConfig
 from vinelpr.rerank import load_head
 from vinelpr.rerank.geometry import scan_context_matrices
 from vinelpr.retrieval import build_index
+from vinelpr.retrieval.sets import manifest_rows
 from vinelpr.training import TrainingRunConfig
 from vinelpr.training.runs import (
     LoadedRun,
@@ -212,7 +213,8 @@ def _build(
         )
     scan_context = None
     if head is not None and head.uses_geometry:
-        scan_context = scan_context_cached_for(loaded, chosen)
+        # the rows of the scan set's cache, which training the head wrote
+        scan_context = scan_context_cached_for(loaded, manifest)[manifest_rows(manifest, chosen)]
     fusion, extrinsic = (None, None)
     if map_sensor == "fused":
         fusion, extrinsic = _fusion_settings(config, root)

@@ -61,14 +61,8 @@ def scan_context_matrices(paths: Sequence[str | Path], progress: bool = False) -
 
     from vinelpr.io import read_cloud
 
-    describer = _scan_context()
-    rows = [
-        describer.describe(read_cloud(str(path)))
-        for path in tqdm(paths, desc="scan context", unit="scan", disable=not progress)
-    ]
-    if not rows:
-        return np.zeros((0, *describer.shape), dtype=np.float32)
-    return np.stack(rows).astype(np.float32)
+    bar = tqdm(paths, desc="scan context", unit="scan", disable=not progress)
+    return _scan_context().describe_clouds(read_cloud(str(path)) for path in bar)
 
 
 def scan_context_cached(manifest: Manifest, folder: Path, progress: bool = False) -> np.ndarray:

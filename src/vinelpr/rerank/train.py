@@ -333,11 +333,12 @@ def train_rerank_head(
     ``manifest``), each from the other runs of its campaign. The head records the scan
     keys of both query sets, so that evaluation refuses test queries it has seen.
     """
-    if GEOMETRY_INPUT in canonical_inputs(inputs) and geometry is None:
+    uses_geometry = GEOMETRY_INPUT in canonical_inputs(inputs)
+    if uses_geometry and geometry is None:
         raise RetrievalError(
             "a re-ranking head with 'sc' needs the scans' Scan Context matrices (geometry)"
         )
-    if GEOMETRY_INPUT not in canonical_inputs(inputs):
+    if not uses_geometry:
         geometry = None  # the pairs' Scan Context distances would go unused
     base = DescriptorSet.from_manifest(manifest, descriptors, database, geometry)
     train = DescriptorSet.from_manifest(manifest, descriptors, queries, geometry)

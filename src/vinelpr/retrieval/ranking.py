@@ -69,14 +69,12 @@ def score_top_k(
         )
     for lo in range(0, len(ids), max(1, int(batch))):
         block = ids[lo : lo + batch, :k]
-        candidates = database_descriptors[np.maximum(block, 0)]
+        rows = np.maximum(block, 0)
+        candidates = database_descriptors[rows]
         queries = query_descriptors[lo : lo + batch]
         if geometric:
             out = scorer.score_candidates(  # type: ignore[call-arg]
-                queries,
-                candidates,
-                query_geometry[lo : lo + batch],
-                database_geometry[np.maximum(block, 0)],
+                queries, candidates, query_geometry[lo : lo + batch], database_geometry[rows]
             )
         else:
             out = scorer.score_candidates(queries, candidates)
