@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -26,3 +27,22 @@ def tiny_sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("tiny_sim") / "data"
     simulate(preset="tiny", seed=0, out=root, workers=1, progress=False)
     return root
+
+
+def _one_torch_thread() -> Iterator[None]:
+    """One torch thread while the tests run (small tensors gain nothing from threads, and
+    one thread keeps a busy shared machine from slowing them); restored afterwards."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+#: Use with ``pytestmark = pytest.mark.usefixtures("one_torch_thread")`` (per test) or
+#: ``"one_torch_thread_per_module"`` (once for a module, around its module fixtures).
+one_torch_thread = pytest.fixture(name="one_torch_thread")(_one_torch_thread)
+one_torch_thread_per_module = pytest.fixture(scope="module", name="one_torch_thread_per_module")(
+    _one_torch_thread
+)

@@ -33,15 +33,7 @@ from vinelpr.preprocess.backbone import ModelInput
 from vinelpr.sparse import Conv3d, ConvTranspose3d, SparseTensor
 from vinelpr.training.config import ModelSection
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Small tensors gain nothing from threads; one thread keeps timings steady on a
-    shared machine. The previous setting is restored afterwards."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_per_module")
 
 
 def _block(c_in: int, p: int) -> int:

@@ -21,14 +21,7 @@ SPARSE = ("minkunext_vine", "minkunext", "minkloc3dv2")
 ALL = (*SPARSE, "pointnetvlad")
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Small tensors gain nothing from threads; one thread keeps timings steady on a
-    shared machine. The previous setting is restored afterwards."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_per_module")
 
 
 @pytest.fixture(scope="module")

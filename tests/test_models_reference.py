@@ -23,14 +23,7 @@ from vinelpr.sparse import GELU, BatchNorm, Conv3d, ConvTranspose3d, LayerNorm, 
 GRID = 32
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Small tensors gain nothing from threads; one thread keeps timings steady on a
-    shared machine. The previous setting is restored afterwards."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread_per_module")
 
 
 def voxel_sets(seed: int, count: int = 2) -> list[np.ndarray]:

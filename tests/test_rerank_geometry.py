@@ -30,12 +30,7 @@ RINGS, SECTORS = 20, 60
 FAST = RerankTrainConfig(steps=300, batch_size=256, eval_every=50, progress=False)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def brute_force_distance(a: np.ndarray, b: np.ndarray) -> float:

@@ -24,13 +24,7 @@ from vinelpr.retrieval import DescriptorSet, RetrievalError, evaluate_protocol, 
 FAST = RerankTrainConfig(steps=400, batch_size=256, eval_every=50, progress=False)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small matrices: one torch thread is fastest and immune to a busy machine."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def lane_set(offsets, noise=0.1, noise_seed=1, length=80, dim=16) -> DescriptorSet:

@@ -11,14 +11,7 @@ from vinelpr.losses import Matryoshka, TruncatedSmoothAP
 from vinelpr.training import compute_gradients
 from vinelpr.training.multistage import preserved_norm_statistics
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small sparse convolutions run far faster on one thread of a busy machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class Toy(nn.Module):
