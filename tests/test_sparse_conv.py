@@ -123,7 +123,7 @@ def feats_for(n: int, c: int, seed: int) -> torch.Tensor:
 
 @pytest.mark.parametrize("k", [1, 2, 3, 5])
 @pytest.mark.parametrize("s", [1, 2, 4])
-@pytest.mark.parametrize("algorithm", ["pairs", "im2col"])
+@pytest.mark.parametrize("algorithm", ["pairs", "im2col", "col2im"])
 def test_stride_one_conv_matches_dense(k: int, s: int, algorithm: str) -> None:
     coords = random_coords(10 * k + s, (120, 60, 90), stride=s)
     x = SparseTensor(coords, feats_for(coords.shape[0], 3, k), stride=s)
@@ -161,6 +161,7 @@ def test_searchsorted_and_dense_lookup_agree_with_dense(dense_limit: int) -> Non
         (2, 2, "pairs"),
         (2, 2, "im2col"),
         (3, 2, "pairs"),
+        (3, 2, "col2im"),
         (1, 2, "pairs"),
         (2, 4, "pairs"),
         (4, 4, "slots"),
@@ -187,7 +188,14 @@ def test_strided_conv_matches_dense(k: int, t: int, algorithm: str, s: int) -> N
 
 @pytest.mark.parametrize(
     ("k", "t", "algorithm"),
-    [(2, 2, "slots"), (2, 2, "pairs"), (2, 2, "im2col"), (3, 2, "pairs"), (4, 4, "auto")],
+    [
+        (2, 2, "slots"),
+        (2, 2, "pairs"),
+        (2, 2, "im2col"),
+        (3, 2, "pairs"),
+        (3, 2, "col2im"),
+        (4, 4, "auto"),
+    ],
 )
 @pytest.mark.parametrize("s", [1, 2])
 def test_transposed_conv_onto_origin_matches_dense(k: int, t: int, algorithm: str, s: int) -> None:
@@ -258,6 +266,8 @@ MODE_PAIRS = [
     ("pairs", "gather"),
     ("gather", "pairs"),
     ((1, 4, 5, 7, 10, 20), (0, 2, 3, 6, 22)),
+    ("col2im", "pairs"),
+    ("col2im", (0, 2, 3, 6, 22)),
 ]
 
 
@@ -327,7 +337,13 @@ def test_single_gradients_match_dense(modes, c_in: int, c_out: int) -> None:
 
 @pytest.mark.parametrize(
     ("modes", "c_in", "c_out"),
-    [(MODE_PAIRS[0], 3, 2), (MODE_PAIRS[1], 1, 3), (MODE_PAIRS[4], 2, 5), (MODE_PAIRS[4], 3, 2)],
+    [
+        (MODE_PAIRS[0], 3, 2),
+        (MODE_PAIRS[1], 1, 3),
+        (MODE_PAIRS[4], 2, 5),
+        (MODE_PAIRS[4], 3, 2),
+        (MODE_PAIRS[5], 3, 2),
+    ],
 )
 def test_blocked_arithmetic_matches_dense(monkeypatch, modes, c_in: int, c_out: int) -> None:
     """Tiny blocks: every block boundary and scratch-buffer reuse path is taken."""
@@ -414,6 +430,38 @@ def test_backward_saves_only_the_input_and_the_weight(algorithm: str) -> None:
     assert sum(saved) == x.feats.numel() + conv.weight.numel()
     y.feats.sum().backward()
     assert x.feats.grad is not None and conv.weight.grad is not None
+
+
+def test_auto_computes_wide_to_narrow_forwards_products_first_on_two_threads() -> None:
+    """The dispatch rule of the col2im forward, and its result against per-offset pairs."""
+    from vinelpr.sparse import dispatch
+
+    coords = torch.unique(random_coords(5, (3000, 2000), extent=14, origin=-7), dim=0)
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    assert kmap.n_a >= dispatch.GATHER_MIN_ROWS
+    assert kmap.num_pairs >= dispatch.COL2IM_MIN_DENSITY * kmap.n_a * 27
+    wide = torch.randn(kmap.n_a, 16, generator=torch.Generator().manual_seed(0))
+    weight = torch.randn(27, 16, 4, generator=torch.Generator().manual_seed(1))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        assert dispatch.products_first(kmap, 16, 4, False, wide)
+        assert not dispatch.products_first(kmap, 4, 16, False, wide[:, :4])  # narrow input
+        auto = dispatch.convolve(wide, weight, kmap, "auto", transposed=False)
+        torch.set_num_threads(1)
+        assert not dispatch.products_first(kmap, 16, 4, False, wide)
+    finally:
+        torch.set_num_threads(before)
+    pairs = dispatch.convolve(wide, weight, kmap, "pairs", transposed=False)
+    torch.testing.assert_close(auto, pairs, rtol=1e-5, atol=1e-5)
+    sparse_kmap = build_kernel_map(coords[::7], coords[::7], 1, kernel_offsets(3), same=True)
+    torch.set_num_threads(2)
+    try:  # too few rows
+        assert not dispatch.products_first(sparse_kmap, 16, 4, False, wide)
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="forward only"):
+        sparse_conv(wide, weight, kmap, False, "pairs", "col2im")
 
 
 # --------------------------------------------------------------------------- properties
@@ -603,7 +651,7 @@ def test_cuda_conv_matches_dense(k: int) -> None:
 # --------------------------------------------------------------------------- workers
 
 
-@pytest.mark.parametrize("algorithm", ["auto", "pairs", "im2col"])
+@pytest.mark.parametrize("algorithm", ["auto", "pairs", "im2col", "col2im"])
 def test_two_product_workers_give_bit_identical_outputs(monkeypatch, algorithm: str) -> None:
     from vinelpr.sparse import workers
 

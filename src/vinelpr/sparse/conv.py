@@ -93,7 +93,7 @@ class Conv3d(_ConvBase):
     ``floor(c / (t * s)) * t * s`` of the input coordinates ``c`` at tensor stride ``s``.
     ``weight`` is (K, C_in, C_out); ``kernel_offsets`` (K, 3) gives each weight's input
     offset in units of the input stride (odd kernels centred, even kernels ``0 .. k-1``).
-    ``algorithm`` picks the arithmetic: ``auto`` (default), ``pairs``, ``im2col`` or
+    ``algorithm`` picks the arithmetic: ``auto`` (default), ``pairs``, ``im2col``, ``col2im`` or
     ``slots`` (kernel == stride only).
     """
 

@@ -1,14 +1,16 @@
-"""Which arithmetic runs a convolution: parent slots, gathered offsets or per-offset pairs."""
+"""Which arithmetic runs a convolution: parent slots, gathered offsets, products first or
+per-offset pairs."""
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor
 
 from vinelpr.sparse.errors import SparseTensorError
-from vinelpr.sparse.functional import conv_slots, sparse_conv
+from vinelpr.sparse.functional import COL2IM, conv_slots, sparse_conv
 from vinelpr.sparse.kernel_map import KernelMap, ParentMap
 
-ALGORITHMS = ("auto", "pairs", "im2col", "slots")
+ALGORITHMS = ("auto", "pairs", "im2col", "col2im", "slots")
 #: ``auto`` gathers (im2col) every offset on inputs with at most this many channels.
 IM2COL_MAX_CHANNELS = 4
 #: ``auto`` gathers an offset only when at least this fraction of its neighbours exists.
@@ -18,6 +20,32 @@ GATHER_MIN_DENSITY = 0.3
 GATHER_MIN_ROWS = 1000
 #: ``auto`` uses parent slots when at least this fraction of the child cells is active.
 SLOT_MIN_OCCUPANCY = 0.2
+#: ``auto`` computes a forward products first (col2im) only when at least this fraction
+#: of the (output, offset) neighbours exists ...
+COL2IM_MIN_DENSITY = 0.5
+#: ... and its (inputs x offsets x output channels) products take at most this many bytes.
+COL2IM_MAX_BYTES = 1 << 26
+
+
+def products_first(kmap: KernelMap, c_in: int, c_out: int, transposed: bool, feats: Tensor) -> bool:
+    """Whether ``auto`` runs the forward products first (col2im).
+
+    One (n_in, C_in) @ (C_in, K * C_out) product and a gather of the narrow output side
+    replace the per-offset gathers of the wide input, their small products and a scatter.
+    Measured on 2 CPU threads (MinkUNeXt-VINE's 128 -> 32 layer on 2,058 voxels): 3.2 ms
+    against 4.2 ms. It pays for wide inputs and narrow outputs on dense maps with enough
+    rows, and only where the one product can use a second torch thread (on one thread it
+    loses: 5.6 ms against 4.3 ms); CPU only.
+    """
+    if feats.device.type != "cpu" or torch.get_num_threads() < 2 or c_in <= c_out:
+        return False
+    kv = kmap.kernel_volume
+    n_in, n_out = (kmap.n_b, kmap.n_a) if transposed else (kmap.n_a, kmap.n_b)
+    if kv == 1 or n_out < GATHER_MIN_ROWS:
+        return False
+    if n_in * kv * c_out * feats.element_size() > COL2IM_MAX_BYTES:
+        return False
+    return kmap.num_pairs >= COL2IM_MIN_DENSITY * n_out * kv
 
 
 def choose_plans(
@@ -61,7 +89,9 @@ def convolve(
     """One convolution with the arithmetic ``algorithm`` names (``auto``: chosen per map).
 
     ``auto`` uses parent slots for dense kernel == stride maps and otherwise the plans of
-    :func:`choose_plans`; ``pairs`` and ``im2col`` force one arithmetic for every offset.
+    :func:`choose_plans`, with the forward products first where :func:`products_first`
+    says so; ``pairs`` and ``im2col`` force one arithmetic for every offset, ``col2im``
+    computes the forward products first (and the backward as ``auto`` would).
     """
     if algorithm == "slots" or (
         algorithm == "auto" and isinstance(kmap, ParentMap) and kmap.occupancy >= SLOT_MIN_OCCUPANCY
@@ -70,8 +100,11 @@ def convolve(
             raise SparseTensorError("algorithm 'slots' needs kernel_size == stride (even)")
         return conv_slots(feats, weight, kmap, transposed)
     pairs = kmap.kernel_map() if isinstance(kmap, ParentMap) else kmap
-    if algorithm == "auto":
-        plans = choose_plans(pairs, weight.shape[1], weight.shape[2], transposed)
-        return sparse_conv(feats, weight, pairs, transposed, *plans)
+    if algorithm in ("auto", COL2IM):
+        c_in, c_out = weight.shape[1], weight.shape[2]
+        forward, backward = choose_plans(pairs, c_in, c_out, transposed)
+        if algorithm == COL2IM or products_first(pairs, c_in, c_out, transposed, feats):
+            return sparse_conv(feats, weight, pairs, transposed, COL2IM, backward)
+        return sparse_conv(feats, weight, pairs, transposed, forward, backward)
     mode = "gather" if algorithm == "im2col" else "pairs"
     return sparse_conv(feats, weight, pairs, transposed, mode, mode)

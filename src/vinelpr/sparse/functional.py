@@ -11,6 +11,13 @@ separately for the forward and the backward pass (a *plan*):
   ``index_add_`` into the outputs. Exact work, one scatter per offset; the passes run
   block by block over the outputs (block-major) so the rows they touch stay in cache.
 
+A third forward design computes products first (*col2im*): every input row times the
+weights of every offset in one (n_in, C_in) @ (C_in, K * C_out) product, then each output
+row sums the product rows of its neighbours, gathered through the output side's table.
+Like im2col it computes on missing neighbours, but it gathers the narrow output side,
+needs no scatter and runs one large product: best for wide inputs and narrow outputs on
+dense maps, where the per-offset products are too small to use a second thread.
+
 The backward pass mirrors this: output gradients are gathered per input row for the
 gathered offsets, which yields the input and the weight gradient from one matrix; when
 only the weight gradient is wanted and C_in < C_out, the forward columns are gathered
@@ -60,6 +67,8 @@ PAIR_BLOCK_BYTES = 1 << 23
 JOINED_MAX_BYTES = 1 << 22
 
 Plan = tuple[int, ...]
+#: The forward plan that computes every offset products first.
+COL2IM = "col2im"
 
 
 def _parallelism(device: torch.device) -> int:
@@ -304,6 +313,40 @@ def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan:
     run_split(blocks, starts, n_out * m * c_in * c_out)
 
 
+def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> None:
+    """Every offset products first: ``y = x @ [W_0 ... W_K-1]`` in one product (in two row
+    halves over the product workers), then ``out[b] = sum_k y[in(b, k), k]`` block by block
+    over the outputs, missing neighbours reading a zero row."""
+    kv, c_in, c_out = weight.shape
+    n_in, n_out = sides.n_in, sides.n_out
+    w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
+    y = x.new_empty((n_in * kv + 1, c_out))
+    y[n_in * kv].zero_()
+    products = y[: n_in * kv].view(n_in, kv * c_out)
+    halves = [(0, n_in // 2), (n_in // 2, n_in)] if n_in >= 2 else [(0, n_in)]
+
+    def multiply(items: Sequence[int]) -> None:
+        for j in items:
+            s, e = halves[j]
+            torch.mm(x[s:e], w, out=products[s:e])
+
+    run_split(multiply, range(len(halves)), n_in * c_in * kv * c_out)
+    table = sides.kmap.table(sides.out_side)
+    steps = torch.arange(kv, device=x.device, dtype=torch.long)
+    index = (table.long() * kv + steps).masked_fill_(table == n_in, n_in * kv)
+    rows = _block_rows(kv * c_out * x.element_size(), n_out, x.device)
+    starts = range(0, n_out, rows)
+
+    def gather_sums(items: Sequence[int]) -> None:
+        buf = x.new_empty((rows * kv, c_out))  # one scratch buffer per thread
+        for s in items:
+            e = min(n_out, s + rows)
+            near = _gather(y, index[s:e].reshape(-1), buf[: (e - s) * kv])
+            torch.sum(near.view(e - s, kv, c_out), dim=1, out=out[s:e])
+
+    run_split(gather_sums, starts, n_out * kv * c_out)
+
+
 def _gather_weight_grad_from_columns(
     gw: Tensor, x: Tensor, grad: Tensor, sides: _Sides, plan: Plan
 ) -> None:
@@ -388,7 +431,7 @@ class SparseConv(Function):
         weight: Tensor,
         kmap: KernelMap,
         transposed: bool,
-        forward_plan: Plan,
+        forward_plan: Plan | str,
         backward_plan: Plan,
     ) -> Tensor:
         sides = _Sides(kmap, transposed)
@@ -396,6 +439,13 @@ class SparseConv(Function):
             raise ValueError(f"expected {sides.n_in} input rows, got {x.shape[0]}")
         x = x.contiguous()
         weight = weight.contiguous()
+        ctx.save_for_backward(x, weight)
+        ctx.sides = sides
+        ctx.backward_plan = backward_plan
+        if forward_plan == COL2IM:
+            out = x.new_empty((sides.n_out, weight.shape[2]))
+            _col2im_forward(out, x, weight, sides)
+            return out
         ident = kmap.identity_offset
         plan = _with_centre(sides, forward_plan)
         if ident is not None and ident not in plan:
@@ -408,9 +458,6 @@ class SparseConv(Function):
         rest = _rest(sides, plan)
         if rest:
             _pairs_forward(out, x, weight, sides, rest)
-        ctx.save_for_backward(x, weight)
-        ctx.sides = sides
-        ctx.backward_plan = backward_plan
         return out
 
     @staticmethod
@@ -461,18 +508,23 @@ def sparse_conv(
     """Apply ``kmap`` (A -> B, or B -> A when ``transposed``) with weight (K, C_in, C_out).
 
     A plan lists the offsets computed by gathering (the others go per offset); ``"gather"``
-    means every offset, ``"pairs"`` (or empty) none. Results do not depend on the plans.
+    means every offset, ``"pairs"`` (or empty) none; the forward plan ``"col2im"`` computes
+    every offset products first. Results do not depend on the plans.
     """
     kv, ident = kmap.kernel_volume, kmap.identity_offset
     every = [k for k in range(kv) if k != ident]
-    plans = []
-    for plan in (forward_plan, backward_plan):
+    plans: list[Plan | str] = []
+    for j, plan in enumerate((forward_plan, backward_plan)):
+        if plan == COL2IM and j == 0:
+            plans.append(COL2IM)
+            continue
         if plan == "gather":
             plan = every
         elif plan == "pairs":
             plan = ()
         elif isinstance(plan, str):
-            raise ValueError(f"plan must be 'gather', 'pairs' or a list of offsets, got {plan!r}")
+            allowed = "'gather', 'pairs', 'col2im' (forward only)"
+            raise ValueError(f"plan must be {allowed} or a list of offsets, got {plan!r}")
         plans.append(tuple(sorted({k for k in plan if 0 <= k < kv and k != ident})))
     return SparseConv.apply(x, weight, kmap, transposed, plans[0], plans[1])
 
