@@ -9,7 +9,10 @@ Context matrices). Each pair goes through every stage of
 (faiss flat when installed, else numpy) and re-ranking. Reported: p50 and p95 of the
 end-to-end time over ``--pairs`` pairs x ``--repeats``, the per-stage medians and the
 ratio of each map's p95 to the smallest map's p95 measured in the same run (how the
-cost grows with the map). Target: p95 <= 100 ms at 1e4 scans.
+cost grows with the map). Goal: p95 <= 50 ms at 1e4 scans. The model has its BatchNorm
+folded as in the Localizer; ``--precision bfloat16`` runs its large convolutions'
+products in bfloat16 (the pairs repeat, so their kernels' set-up is paid once: see
+``bench_precision.py`` for new scans).
 
     python benchmarks/bench_localize.py [--sizes 1e3,1e4,1e5] [--pairs 8] [--repeats 3]
                                         [--threads 2] [--preset tiny]
@@ -135,6 +138,12 @@ def main() -> None:
         "--inputs", default="q,d,sc", help="head inputs (default: the default head)"
     )
     parser.add_argument(
+        "--precision",
+        default="float32",
+        choices=["float32", "bfloat16"],
+        help="the convolutions' products (see bench_precision.py)",
+    )
+    parser.add_argument(
         "--load", type=int, default=0, help="busy background processes (steadiness mode)"
     )
     parser.add_argument("--load-seconds", type=float, default=300.0, help="their time limit")
@@ -152,13 +161,16 @@ def main() -> None:
     from vinelpr.localize import STAGES, Localizer, summarize_latency
     from vinelpr.localize.localizer import set_inference_threads
     from vinelpr.models import ModelDescriber, build_model
+    from vinelpr.models.fold import fold_batchnorm
+    from vinelpr.models.precision import set_product_precision
     from vinelpr.rerank import RerankHead
     from vinelpr.retrieval import IndexConfig, faiss_available
 
     set_inference_threads(args.threads, args.product_workers)
     torch.manual_seed(0)
     pairs, extrinsic = simulated_pairs(args.preset, args.pairs)
-    model = build_model("minkunext_vine").eval()
+    model, _ = fold_batchnorm(build_model("minkunext_vine").eval())  # as the Localizer's
+    set_product_precision(model, args.precision)
     inputs = [name.strip() for name in args.inputs.split(",") if name.strip()]
     head = RerankHead(descriptor_dim=model.descriptor_dim, inputs=inputs).eval()
     describer = ModelDescriber(model, batch_size=1)
@@ -169,7 +181,8 @@ def main() -> None:
         f"{model.descriptor_dim}-d) + ({', '.join(head.inputs)}) head over top "
         f"{args.rerank_k}; {len(pairs)} "
         f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
-        f"{args.threads} torch thread(s), {args.product_workers} product worker(s)"
+        f"{args.threads} torch thread(s), {args.product_workers} product worker(s); "
+        f"BatchNorm folded; {args.precision} products"
     )
 
     def make_localizer(num: int, threads: int) -> Localizer:
@@ -199,7 +212,7 @@ def main() -> None:
     header = (
         f"{'map scans':>9}  {'p50 ms':>7}  {'p95 ms':>7}  {'x p95 of smallest':>17}  "
         + "  ".join(f"{name:>14}" for name in STAGES)
-        + "  p95<=100"
+        + "  p95<=50"
     )
     print(header)
     base_p95 = None
@@ -210,7 +223,7 @@ def main() -> None:
         stages = "  ".join(f"{summary[name]['median']:>14.2f}" for name in STAGES)
         print(
             f"{num:>9d}  {p50:>7.1f}  {p95:>7.1f}  {p95 / base_p95:>17.2f}  {stages}  "
-            f"{'yes' if p95 <= 100 else 'no':>8}"
+            f"{'yes' if p95 <= 50 else 'no':>7}"
         )
     print("stage columns: median ms per pair")
 

@@ -345,6 +345,39 @@ def test_queued_scans_localised_together_match_one_by_one(setup: dict[str, Path]
     assert localizer.localize_many([]) == []
 
 
+def test_bfloat16_products_localise_like_float32(
+    setup: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """precision='bfloat16' runs the large convolutions' products in bfloat16 (here the
+    threshold is lowered to this small model's sizes): descriptors within about 1e-2 of
+    float32 and the same best match for almost every scan."""
+    from vinelpr.models import precision
+
+    monkeypatch.setattr(precision, "MIN_WEIGHTS", 2000)
+    full = Localizer.load(setup["bundle"], top_k=25)
+    reduced = Localizer.load(setup["bundle"], top_k=25, precision="bfloat16")
+    convs = [m for m in reduced.describer.model.modules() if hasattr(m, "product_dtype")]
+    large = [m.weight.numel() >= 2000 for m in convs]
+    assert any(large) and not all(large)  # large layers in bfloat16, small ones float32
+    for conv, is_large in zip(convs, large, strict=True):
+        assert conv.product_dtype == (torch.bfloat16 if is_large else None)
+    loaded = load_run(setup["run"])
+    queries = load_scans(loaded.config, setup["data"]).where(run="run2")
+    clouds = [read_cloud(path) for path in queries.path[::3]]
+    a = full.describer.describe_clouds(clouds)
+    b = reduced.describer.describe_clouds(clouds)
+    assert b.dtype == np.float32 and not np.array_equal(a, b)
+    relative = np.linalg.norm(a - b, axis=1) / np.linalg.norm(a, axis=1)
+    assert float(relative.max()) < 2e-2
+    same = [
+        full.localize(cloud=cloud).top_id == reduced.localize(cloud=cloud).top_id
+        for cloud in clouds
+    ]
+    assert np.mean(same) >= 0.9
+    with pytest.raises(ValueError, match="precision"):
+        Localizer.load(setup["bundle"], precision="float16")
+
+
 def test_an_unusable_scan_in_a_batch_skips_only_that_scan(
     setup: dict[str, Path], tmp_path: Path
 ) -> None:

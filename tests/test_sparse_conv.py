@@ -699,3 +699,104 @@ def test_a_forked_child_starts_with_one_product_worker() -> None:
         assert workers.product_workers() == 2
     finally:
         workers.set_product_workers(1)
+
+
+# --------------------------------------------------------------------------- product dtype
+
+
+def _rounded(t: torch.Tensor) -> torch.Tensor:
+    """``t`` rounded to bfloat16, in float64 (the operands the bfloat16 products see)."""
+    return t.to(torch.bfloat16).double()
+
+
+@pytest.mark.parametrize(
+    ("k", "t", "algorithm", "c_in", "c_out"),
+    [
+        (3, 1, "pairs", 12, 20),
+        (3, 1, "im2col", 6, 20),
+        (3, 1, "col2im", 20, 6),
+        (3, 1, "auto", 20, 6),
+        (1, 1, "auto", 12, 20),
+        (2, 2, "slots", 12, 20),
+        (2, 2, "pairs", 12, 20),
+        (3, 2, "pairs", 12, 20),
+    ],
+)
+def test_bfloat16_products_match_the_dense_reference_on_rounded_operands(
+    k: int, t: int, algorithm: str, c_in: int, c_out: int
+) -> None:
+    """Without autograd, products in bfloat16 give float32 outputs equal to a float64 dense
+    convolution of the bfloat16-rounded features and weight, to the rounding of products
+    to bfloat16; with autograd the float32 weight itself is used."""
+    coords = random_coords(40 + k + t, (900, 600), extent=12, origin=-6)
+    gen = torch.Generator().manual_seed(k * 10 + t)
+    feats = torch.randn(coords.shape[0], c_in, generator=gen)
+    x = SparseTensor(coords, feats)
+    conv = Conv3d(c_in, c_out, k, stride=t, algorithm=algorithm)
+    with torch.no_grad():
+        full = conv(x)
+    conv.set_product_dtype(torch.bfloat16)
+    with torch.no_grad():
+        y = conv(x)
+    assert y.feats.dtype == torch.float32 and torch.equal(y.coords, full.coords)
+    ref = dense_conv(coords, _rounded(feats), _rounded(conv.weight.detach()), k, t, 1, y.coords)
+    scale = float(ref.abs().max())
+    assert float((y.feats.double() - ref).abs().max()) <= 1e-2 * scale
+    assert not torch.equal(y.feats, full.feats)  # the products did run in bfloat16
+    tracked = conv(SparseTensor(coords, feats.clone().requires_grad_(True)))
+    torch.testing.assert_close(tracked.feats.detach(), full.feats)  # autograd: float32
+
+
+def test_bfloat16_transposed_products_match_the_dense_reference() -> None:
+    fine = random_coords(51, (700, 500), extent=12, origin=-6)
+    coarse = Conv3d(1, 1, 2, stride=2)(SparseTensor(fine, torch.ones(fine.shape[0], 1)))
+    feats = torch.randn(len(coarse), 16, generator=torch.Generator().manual_seed(3))
+    for algorithm in ("slots", "pairs"):
+        up = ConvTranspose3d(16, 8, 2, stride=2, algorithm=algorithm)
+        up.set_product_dtype(torch.bfloat16)
+        with torch.inference_mode():
+            y = up(coarse.replace(feats))
+        ref = dense_conv_transpose(
+            coarse.coords, _rounded(feats), _rounded(up.weight.detach()), 2, 2, 1, fine
+        )
+        assert y.feats.dtype == torch.float32
+        assert float((y.feats.double() - ref).abs().max()) <= 1e-2 * float(ref.abs().max())
+
+
+def test_the_product_copy_follows_the_weight_and_refuses_autograd() -> None:
+    conv = Conv3d(4, 5, 3)
+    conv.set_product_dtype(torch.bfloat16)
+    with torch.no_grad():
+        first = conv.product_weight()
+        assert first.dtype == torch.bfloat16
+        assert conv.product_weight() is first  # cached
+        conv.weight.mul_(2.0)  # an in-place change (an optimiser step, a load)
+        second = conv.product_weight()
+    assert second is not first
+    assert torch.equal(second, (conv.weight.detach()).to(torch.bfloat16))
+    assert conv.product_weight() is conv.weight  # autograd on: the weight itself
+    conv.set_product_dtype(None)
+    with torch.no_grad():
+        assert conv.product_weight() is conv.weight
+    with pytest.raises(SparseTensorError, match="floating point"):
+        conv.set_product_dtype(torch.int8)
+    coords = _tiny()
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    feats = torch.randn(coords.shape[0], 4, requires_grad=True)
+    with pytest.raises(ValueError, match="inference"):
+        sparse_conv(feats, conv.weight.detach().to(torch.bfloat16), kmap)
+
+
+def test_reduced_precision_products_run_on_padded_rows() -> None:
+    """bfloat16 forward products see row counts rounded up to the bucket (fewer kernel
+    shapes), and return exactly the rows asked for; float32 products are plain ``mm``."""
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(37, 24, generator=gen)
+    b = torch.randn(24, 10, generator=gen)
+    assert torch.equal(functional.forward_mm(a, b), torch.mm(a, b))
+    out = torch.empty(37, 10, dtype=torch.bfloat16)
+    reduced = functional.forward_mm(a.bfloat16(), b.bfloat16(), out=out)
+    assert reduced is out and reduced.shape == (37, 10)
+    reference = _rounded(a) @ _rounded(b)
+    assert float((reduced.double() - reference).abs().max()) <= 1e-2 * float(reference.abs().max())
+    assert 37 % functional.PRODUCT_ROW_BUCKET  # the padded path was taken

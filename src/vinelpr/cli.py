@@ -987,6 +987,14 @@ def map_info(bundle: Path) -> None:
     help="Threads sharing the sparse convolutions' products (with --threads 1: both cores "
     "used, steady under load).",
 )
+@click.option(
+    "--precision",
+    type=click.Choice(["float32", "bfloat16"]),
+    default="float32",
+    show_default=True,
+    help="Precision of the sparse convolutions' products; bfloat16 is faster on CPUs with "
+    "AVX512-BF16 or AMX (benchmarks/bench_precision.py measures speed and recall).",
+)
 @_friendly_errors
 def localize(
     bundle: Path,
@@ -999,6 +1007,7 @@ def localize(
     device: str,
     threads: int,
     product_workers: int,
+    precision: str,
 ) -> None:
     """Localise every scan of SOURCE against the map BUNDLE; write one CSV row per scan."""
     from vinelpr.io.bags import parse_topic_mapping
@@ -1015,6 +1024,7 @@ def localize(
         runs=_split_list(runs),
         campaigns=_split_list(campaigns),
         device=device,
+        precision=precision,
         echo=click.echo,
     )
 

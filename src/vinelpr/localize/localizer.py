@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -36,6 +37,7 @@ from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle
 from vinelpr.localize.latency import StageLatency, stopwatch
 from vinelpr.models import DescriptorSpec, ModelDescriber
 from vinelpr.models.fold import fold_batchnorm
+from vinelpr.models.precision import native_bfloat16, set_product_precision
 from vinelpr.preprocess.backbone import ModelInputConfig, preprocess_cloud
 from vinelpr.rerank.geometry import scan_context_of_cloud
 from vinelpr.retrieval import IndexConfig, build_index, rerank_search
@@ -179,10 +181,20 @@ class Localizer:
         threshold: float = DEFAULT_THRESHOLD,
         top_k: int = DEFAULT_TOP_K,
         index: IndexConfig | str | None = None,
+        precision: str = "float32",
     ) -> Localizer:
         """A localizer of an in-memory bundle (its model with BatchNorm folded into the
-        convolutions, :func:`~vinelpr.models.fold.fold_batchnorm`)."""
+        convolutions, :func:`~vinelpr.models.fold.fold_batchnorm`; ``precision``
+        ``bfloat16`` runs the convolutions' products in bfloat16,
+        :mod:`vinelpr.models.precision`)."""
         model, _ = fold_batchnorm(bundle.build_model(device))
+        set_product_precision(model, precision)
+        if precision == "bfloat16" and device == "cpu" and not native_bfloat16():
+            warnings.warn(
+                "this CPU has no native bfloat16 products (AVX512-BF16 or AMX): "
+                "precision 'bfloat16' may be slower than 'float32'",
+                stacklevel=2,
+            )
         describer = ModelDescriber(
             model,
             ModelInputConfig.model_validate(bundle.input_config),
@@ -216,14 +228,21 @@ class Localizer:
         index: IndexConfig | str | None = None,
         threads: int | None = DEFAULT_THREADS,
         product_workers: int | None = DEFAULT_PRODUCT_WORKERS,
+        precision: str = "float32",
     ) -> Localizer:
         """Load a ``.vlmap`` bundle (checked) and ready it for queries. ``threads`` sets
         torch's intra-op threads for the process and ``product_workers`` the sparse
         product workers (:data:`DEFAULT_THREADS`, :data:`DEFAULT_PRODUCT_WORKERS`, capped
-        at the cores; None keeps the current setting)."""
+        at the cores; None keeps the current setting); ``precision`` as in
+        :meth:`from_bundle`."""
         set_inference_threads(threads, product_workers)
         return cls.from_bundle(
-            read_bundle(path), device, threshold=threshold, top_k=top_k, index=index
+            read_bundle(path),
+            device,
+            threshold=threshold,
+            top_k=top_k,
+            index=index,
+            precision=precision,
         )
 
     @property

@@ -215,15 +215,17 @@ def localize_source(
     runs: Sequence[str] | None = None,
     campaigns: Sequence[str] | None = None,
     device: str = "cpu",
+    precision: str = "float32",
     progress: bool = True,
     plots: bool = True,
     echo: Echo | None = None,
 ) -> LocalizationRun:
     """Localise every scan (pair) of ``source`` against ``bundle``; write the results
-    (``out`` is checked to be writable before any scan is read)."""
+    (``out`` is checked to be writable before any scan is read). ``precision``: that of
+    the convolutions' products (``float32`` or ``bfloat16``)."""
     check_writable(out, "results")
     bundle_data = read_bundle(bundle)
-    localizer = Localizer.from_bundle(bundle_data, device, threshold=threshold)
+    localizer = Localizer.from_bundle(bundle_data, device, threshold=threshold, precision=precision)
     sensors = ("livox", "velodyne") if localizer.needs_pair else (localizer.sensor,)
     tolerance = (bundle_data.fusion or {}).get("pair_tolerance_s", 0.05)
     max_gap = (bundle_data.source.get("data") or {}).get("gps_max_gap_s", DEFAULT_MAX_GAP_S)

@@ -9,6 +9,7 @@ from torch import Tensor, nn
 
 from vinelpr.sparse.dispatch import ALGORITHMS, convolve
 from vinelpr.sparse.errors import SparseTensorError
+from vinelpr.sparse.functional import check_products, forward_mm, product_input
 from vinelpr.sparse.kernel_map import (
     KernelMap,
     ParentMap,
@@ -57,7 +58,32 @@ class _ConvBase(nn.Module):
         self.bias = nn.Parameter(torch.empty(out_channels)) if bias else None
         fan = (out_channels if transposed else in_channels) * kv
         self._init_bound = 1.0 / math.sqrt(fan)
+        self.product_dtype: torch.dtype | None = None
+        self._product_copy: tuple[Tensor, int] | None = None
         self.reset_parameters()
+
+    def set_product_dtype(self, dtype: torch.dtype | None) -> None:
+        """Run the products of forwards without autograd in ``dtype`` (e.g.
+        ``torch.bfloat16``) from a copy of the weight made on first use and again after the
+        weight changes; the outputs keep the features' dtype. ``None``: the weight's dtype.
+        Forwards that autograd records always use the weight itself."""
+        if dtype is not None and not dtype.is_floating_point:
+            raise SparseTensorError(f"product dtype must be floating point, got {dtype}")
+        self.product_dtype = dtype
+        self._product_copy = None
+
+    def product_weight(self) -> Tensor:
+        """The weight the products use now (see :meth:`set_product_dtype`)."""
+        weight = self.weight
+        dtype = self.product_dtype
+        if dtype is None or dtype == weight.dtype or torch.is_grad_enabled():
+            return weight
+        copy = self._product_copy
+        if copy is None or copy[1] != weight._version or copy[0].device != weight.device:
+            with torch.no_grad():
+                copy = (weight.detach().to(dtype).contiguous(), weight._version)
+            self._product_copy = copy
+        return copy[0]
 
     def reset_parameters(self) -> None:
         """Uniform in +-1/sqrt(fan) (fan = C_in * K, or C_out * K when transposed)."""
@@ -114,10 +140,13 @@ class Conv3d(_ConvBase):
     def forward(self, x: SparseTensor) -> SparseTensor:
         self._check_input(x)
         out_stride = x.stride * self.stride
+        weight = self.product_weight()
         if self.kernel_size == 1 and self.stride == 1:  # a per-voxel linear map, no kernel map
-            return x.replace(self._finish(torch.mm(x.feats, self.weight[0])))
+            check_products(x.feats, weight)
+            feats = forward_mm(product_input(x.feats, weight), weight[0])
+            return x.replace(self._finish(feats.to(x.feats.dtype)))
         kmap = x.manager.kernel_map(x.stride, out_stride, self.kernel_size)
-        feats = convolve(x.feats, self.weight, kmap, self.algorithm, transposed=False)
+        feats = convolve(x.feats, weight, kmap, self.algorithm, transposed=False)
         return SparseTensor.from_manager(self._finish(feats), x.manager, out_stride)
 
 
@@ -173,7 +202,7 @@ class ConvTranspose3d(_ConvBase):
                 kmap = manager.kernel_map(out_stride, x.stride, self.kernel_size)
             else:
                 kmap = self._foreign_map(target.coords, x.coords, out_stride)
-        feats = convolve(x.feats, self.weight, kmap, self.algorithm, transposed=True)
+        feats = convolve(x.feats, self.product_weight(), kmap, self.algorithm, transposed=True)
         return SparseTensor.from_manager(self._finish(feats), manager, out_stride)
 
     def _foreign_map(self, fine: Tensor, coarse: Tensor, fine_stride: int) -> KernelMap | ParentMap:

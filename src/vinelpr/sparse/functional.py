@@ -30,6 +30,11 @@ On CPUs, maps whose per-offset rows are small (the coarse levels of a network) g
 and scatter all their offsets at once, one product per offset in between: the cost of
 an operation, not its work, dominates there.
 
+A weight in another floating dtype than the features (bfloat16, see
+:meth:`vinelpr.sparse.Conv3d.set_product_dtype`) runs the products in that dtype, without
+autograd: the input is cast once, the rows are gathered and multiplied in that dtype and
+every result is added into float32 outputs.
+
 Weights are (K, C_in, C_out). The backward passes are hand-written and memory-lean: only
 the input features and the weight are saved. Results do not depend on thread scheduling
 or on atomics: on CUDA every scatter writes each row at most once per call, and the
@@ -92,6 +97,29 @@ def _gather(src: Tensor, index: Tensor, out: Tensor) -> Tensor:
         torch.index_select(src.view(-1), 0, index, out=out.view(-1))
         return out
     return torch.index_select(src, 0, index, out=out)
+
+
+#: Reduced-precision products run on row counts rounded up to a multiple of this (zero
+#: rows added): their kernels are set up once per shape (about 0.4 ms for bfloat16 on the
+#: CPU), and every scan brings new row counts.
+PRODUCT_ROW_BUCKET = 32
+
+
+def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
+    """``a @ b`` (into ``out`` when given) for a forward product; reduced-precision
+    operands run on rows padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
+    rows = a.shape[0]
+    pad = -rows % PRODUCT_ROW_BUCKET
+    if a.dtype in (torch.float32, torch.float64) or pad == 0 or a.device.type != "cpu":
+        return torch.mm(a, b, out=out)
+    padded = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
+    result = torch.mm(padded, b)[:rows]
+    return result if out is None else out.copy_(result)
+
+
+def _accumulate(out: Tensor, products: Tensor) -> Tensor:
+    """``products`` in the outputs' dtype (a view when they already are)."""
+    return products if products.dtype == out.dtype else products.to(out.dtype)
 
 
 class _Sides:
@@ -197,10 +225,10 @@ def _pairs_forward_joined(
     def products(items: Sequence[int]) -> None:
         for j in items:
             s, e = bounds[j], bounds[j + 1]
-            torch.mm(g[s:e], weight[offsets[j]], out=y[s:e])
+            forward_mm(g[s:e], weight[offsets[j]], out=y[s:e])
 
     run_split(products, range(len(offsets)), n * c_in * c_out)
-    out.index_add_(0, out_idx, y)
+    out.index_add_(0, out_idx, _accumulate(out, y))
 
 
 def _pairs_backward_joined(
@@ -243,7 +271,7 @@ def _pairs_forward(
     for k, i, o in slices:
         n = i.numel()
         g = _gather(x, i, gbuf[:n])
-        out.index_add_(0, o, torch.mm(g, weight[k], out=ybuf[:n]))
+        out.index_add_(0, o, _accumulate(out, forward_mm(g, weight[k], out=ybuf[:n])))
 
 
 def _pairs_backward(
@@ -308,7 +336,10 @@ def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan:
         for s in items:
             e = min(n_out, s + rows)
             cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
-            out[s:e].addmm_(cols.view(e - s, m * c_in), w)
+            if out.dtype == x.dtype:
+                out[s:e].addmm_(cols.view(e - s, m * c_in), w)
+            else:
+                out[s:e].add_(forward_mm(cols.view(e - s, m * c_in), w))
 
     run_split(blocks, starts, n_out * m * c_in * c_out)
 
@@ -328,7 +359,7 @@ def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> No
     def multiply(items: Sequence[int]) -> None:
         for j in items:
             s, e = halves[j]
-            torch.mm(x[s:e], w, out=products[s:e])
+            forward_mm(x[s:e], w, out=products[s:e])
 
     run_split(multiply, range(len(halves)), n_in * c_in * kv * c_out)
     table = sides.kmap.table(sides.out_side)
@@ -342,7 +373,7 @@ def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> No
         for s in items:
             e = min(n_out, s + rows)
             near = _gather(y, index[s:e].reshape(-1), buf[: (e - s) * kv])
-            torch.sum(near.view(e - s, kv, c_out), dim=1, out=out[s:e])
+            torch.sum(near.view(e - s, kv, c_out), dim=1, dtype=out.dtype, out=out[s:e])
 
     run_split(gather_sums, starts, n_out * kv * c_out)
 
@@ -416,9 +447,31 @@ def _centre_product(out: Tensor, x: Tensor, weight: Tensor) -> None:
     def products(items: Sequence[int]) -> None:
         for j in items:
             s, e = halves[j]
-            torch.mm(x[s:e], weight, out=out[s:e])
+            if out.dtype == x.dtype:
+                torch.mm(x[s:e], weight, out=out[s:e])
+            else:
+                out[s:e].copy_(forward_mm(x[s:e], weight))
 
     run_split(products, range(len(halves)), n * weight.shape[0] * weight.shape[1])
+
+
+def check_products(x: Tensor, weight: Tensor) -> None:
+    """Raise when the weight's dtype differs from the features' and autograd would record
+    the products: reduced-precision products are for inference only."""
+    if x.dtype == weight.dtype:
+        return
+    if not weight.is_floating_point():
+        raise ValueError(f"weights must be floating point, got {weight.dtype}")
+    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+        raise ValueError(
+            f"products in {weight.dtype} on {x.dtype} features run without autograd only "
+            "(inference); train with weights in the features' dtype"
+        )
+
+
+def product_input(x: Tensor, weight: Tensor) -> Tensor:
+    """``x`` in the dtype of the products (the weight's): itself, or a copy."""
+    return x if x.dtype == weight.dtype else x.to(weight.dtype)
 
 
 class SparseConv(Function):
@@ -442,17 +495,18 @@ class SparseConv(Function):
         ctx.save_for_backward(x, weight)
         ctx.sides = sides
         ctx.backward_plan = backward_plan
+        result = x.new_empty((sides.n_out, weight.shape[2]))
+        x = product_input(x, weight)
         if forward_plan == COL2IM:
-            out = x.new_empty((sides.n_out, weight.shape[2]))
-            _col2im_forward(out, x, weight, sides)
-            return out
+            _col2im_forward(result, x, weight, sides)
+            return result
         ident = kmap.identity_offset
         plan = _with_centre(sides, forward_plan)
+        out = result
         if ident is not None and ident not in plan:
-            out = x.new_empty((sides.n_out, weight.shape[2]))
             _centre_product(out, x, weight[ident])
         else:
-            out = x.new_zeros((sides.n_out, weight.shape[2]))
+            out.zero_()
         if plan:
             _gather_forward(out, x, weight, sides, plan)
         rest = _rest(sides, plan)
@@ -526,6 +580,7 @@ def sparse_conv(
             allowed = "'gather', 'pairs', 'col2im' (forward only)"
             raise ValueError(f"plan must be {allowed} or a list of offsets, got {plan!r}")
         plans.append(tuple(sorted({k for k in plan if 0 <= k < kv and k != ident})))
+    check_products(x, weight)
     return SparseConv.apply(x, weight, kmap, transposed, plans[0], plans[1])
 
 
@@ -554,10 +609,10 @@ class SlotConv(Function):
     @staticmethod
     def forward(ctx: Any, x: Tensor, weight: Tensor, pmap: ParentMap) -> Tensor:
         kv, c_in, c_out = weight.shape
-        buf = _slot_fill(x, pmap).view(pmap.n_coarse, kv * c_in)
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
-        return torch.mm(buf, weight.reshape(kv * c_in, c_out))
+        buf = _slot_fill(product_input(x, weight), pmap).view(pmap.n_coarse, kv * c_in)
+        return _accumulate(x, forward_mm(buf, weight.reshape(kv * c_in, c_out)))
 
     @staticmethod
     @once_differentiable
@@ -583,10 +638,10 @@ class SlotConvTranspose(Function):
     def forward(ctx: Any, x: Tensor, weight: Tensor, pmap: ParentMap) -> Tensor:
         kv, c_in, c_out = weight.shape
         w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
-        y = torch.mm(x.contiguous(), w).view(-1, c_out)  # (n_coarse * K, C_out)
+        y = forward_mm(product_input(x.contiguous(), weight), w).view(-1, c_out)  # (n_coarse * K)
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
-        return _slot_read(y, pmap)
+        return _accumulate(x, _slot_read(y, pmap))
 
     @staticmethod
     @once_differentiable
@@ -606,6 +661,7 @@ class SlotConvTranspose(Function):
 
 def conv_slots(x: Tensor, weight: Tensor, pmap: ParentMap, transposed: bool = False) -> Tensor:
     """Apply a kernel == stride map through parent slots."""
+    check_products(x, weight)
     if transposed:
         return SlotConvTranspose.apply(x, weight, pmap)
     return SlotConv.apply(x, weight, pmap)

@@ -1,0 +1,175 @@
+"""Products in bfloat16 against float32: speed and recall, measured in one run.
+
+Part 1 (speed, no data needed): the full-size fused MinkUNeXt-VINE (untrained weights,
+BatchNorm folded as in ``vinelpr localize``) on simulated fused 'tiny' scans, one scan
+per forward, float32 and bfloat16 products timed back to back (alternating order) on
+new scans in each round (as on a robot: the products' kernels are set up per shape);
+printed: the medians and the median of the per-round ratios with their spread.
+
+Part 2 (recall, with ``--run``): a trained run (a folder of named models such as the
+demo's ``runs/demo``, with ``--sensor``), every scan of its evaluation described in both
+precisions (BatchNorm folded), and the protocol evaluated on each: R@1 / R@1% per
+(database, query) pair, with the re-ranking head of ``--head`` when given; the
+descriptors' relative difference and how often the top-1 candidate is the same.
+
+    python benchmarks/bench_precision.py [--rounds 9] [--threads 1 --product-workers 2]
+    python benchmarks/bench_precision.py --run runs/demo --sensor fused \
+        [--head runs/demo/models/fused/rerank_q_d_sc.pt]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_localize import simulated_pairs
+
+
+def speed(args: argparse.Namespace) -> None:
+    """Full-size model, one scan per forward, both precisions back to back per round."""
+    import torch
+
+    from vinelpr.config import FusionConfig
+    from vinelpr.fusion import fuse_livox_velodyne
+    from vinelpr.models import ModelDescriber, build_model
+    from vinelpr.models.fold import fold_batchnorm
+    from vinelpr.models.precision import native_bfloat16, set_product_precision
+
+    torch.manual_seed(0)
+    # every round sees new scans: the products' kernels are set up per shape, and a robot
+    # never sees the same scan twice
+    pairs, extrinsic = simulated_pairs("tiny", args.scans * (args.rounds + 1))
+    fusion = FusionConfig()
+    clouds = [
+        fuse_livox_velodyne(
+            livox,
+            velodyne,
+            extrinsic,
+            split_range=fusion.split_range,
+            voxel_size=fusion.voxel_size,
+            range_mode=fusion.range_mode,
+            min_range=fusion.min_range,
+            max_range=fusion.max_range,
+        ).points
+        for livox, velodyne in pairs
+    ]
+    model, _ = fold_batchnorm(build_model("minkunext_vine").eval())
+    describer = ModelDescriber(model, batch_size=1)
+    print(
+        f"full-size fused MinkUNeXt-VINE, BatchNorm folded, {args.scans} new simulated "
+        f"'tiny' fused scans per round (of {len(clouds)}), one per forward; "
+        f"{torch.get_num_threads()} torch thread(s), {args.product_workers} product "
+        f"worker(s); native bfloat16 products: "
+        f"{'yes' if native_bfloat16() else 'no'}"
+    )
+    times: dict[str, list[float]] = {"float32": [], "bfloat16": []}
+    order = ["float32", "bfloat16"]
+    rounds = [clouds[i :: args.rounds + 1] for i in range(args.rounds + 1)]
+    for precision in order:  # warm-up on scans of their own (and the bfloat16 weight copies)
+        set_product_precision(model, precision)
+        describer.describe_clouds(rounds[0])
+    for r, scans in enumerate(rounds[1:]):
+        for precision in order if r % 2 == 0 else order[::-1]:
+            set_product_precision(model, precision)
+            t0 = time.perf_counter()
+            describer.describe_clouds(scans)
+            times[precision].append(1e3 * (time.perf_counter() - t0) / len(scans))
+    ratios = [a / b for a, b in zip(times["float32"], times["bfloat16"], strict=True)]
+    print(
+        f"  forward per scan: float32 {statistics.median(times['float32']):.1f} ms, "
+        f"bfloat16 {statistics.median(times['bfloat16']):.1f} ms; float32 / bfloat16 "
+        f"{statistics.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f}x, "
+        f"{args.rounds} rounds)"
+    )
+
+
+def recall(args: argparse.Namespace) -> None:
+    """Evaluate a trained run's protocol with descriptors of both precisions."""
+    from vinelpr.experiments.evaluate import protocol_pairs
+    from vinelpr.models import ModelDescriber, describe_manifest
+    from vinelpr.models.fold import fold_batchnorm
+    from vinelpr.models.precision import set_product_precision
+    from vinelpr.rerank import load_head
+    from vinelpr.retrieval import evaluate_protocol
+    from vinelpr.training.runs import (
+        load_run,
+        load_scans,
+        resolve_run_folder,
+        scan_context_cached_for,
+    )
+
+    loaded = load_run(resolve_run_folder(args.run, args.sensor))
+    manifest = load_scans(loaded.config, None, args.sensor)
+    pairs = protocol_pairs(loaded.config, manifest, "auto")
+    model, _ = fold_batchnorm(loaded.describer.model)
+    describer = ModelDescriber(
+        model, loaded.describer.input_config, batch_size=1, descriptor=loaded.describer.descriptor
+    )
+    head = load_head(args.head) if args.head else None
+    geometry = None
+    if head is not None and head.uses_geometry:
+        geometry = scan_context_cached_for(loaded, manifest)
+    print(f"run {loaded.run_dir.name}: {len(manifest)} scans, head {args.head or 'none'}")
+    described = {}
+    for precision in ("float32", "bfloat16"):
+        set_product_precision(model, precision)
+        t0 = time.perf_counter()
+        described[precision] = describe_manifest(describer, manifest)
+        print(f"  described in {precision}: {time.perf_counter() - t0:.1f} s")
+    a, b = described["float32"], described["bfloat16"]
+    rel = np.linalg.norm(a - b, axis=1) / np.maximum(np.linalg.norm(a, axis=1), 1e-12)
+    print(f"  descriptors: relative difference median {np.median(rel):.2e}, max {rel.max():.2e}")
+    results = {
+        precision: evaluate_protocol(manifest, desc, pairs, geometry, rerank_head=head)
+        for precision, desc in described.items()
+    }
+    print(f"  {'database -> queries':<44} {'float32 R@1 / R@1%':>19} {'bfloat16':>16}  same top-1")
+    for precision_rows in zip(results["float32"].pairs, results["bfloat16"].pairs, strict=True):
+        full, reduced = (row.reranked or row.baseline for row in precision_rows)
+        same = 100.0 * float(np.mean(full.ids[:, 0] == reduced.ids[:, 0]))
+        print(
+            f"  {precision_rows[0].name:<44} {full.result.recall_at_1:>10.2f} / "
+            f"{full.result.recall_at_1pct:<6.2f} {reduced.result.recall_at_1:>8.2f} / "
+            f"{reduced.result.recall_at_1pct:<6.2f} {same:>9.1f}%"
+        )
+    means = {precision: result.mean() for precision, result in results.items()}
+    print(
+        f"  {'mean':<44} {means['float32'].recall_at_1:>10.2f} / "
+        f"{means['float32'].recall_at_1pct:<6.2f} {means['bfloat16'].recall_at_1:>8.2f} / "
+        f"{means['bfloat16'].recall_at_1pct:<6.2f}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=9)
+    parser.add_argument("--scans", type=int, default=8, help="simulated scans per round")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--product-workers", type=int, default=2)
+    parser.add_argument("--run", default=None, help="a trained run (part 2)")
+    parser.add_argument("--sensor", default=None, help="the named model of --run")
+    parser.add_argument("--head", default=None, help="a re-ranking head for part 2")
+    parser.add_argument("--no-speed", action="store_true", help="skip part 1")
+    args = parser.parse_args()
+
+    from vinelpr.localize.localizer import set_inference_threads
+
+    set_inference_threads(args.threads, args.product_workers)
+    if not args.no_speed:
+        speed(args)
+    if args.run:
+        recall(args)
+
+
+if __name__ == "__main__":
+    main()
