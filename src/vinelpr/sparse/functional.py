@@ -596,11 +596,17 @@ def _slot_fill(x: Tensor, pmap: ParentMap) -> Tensor:
 
 def _slot_read(buf: Tensor, pmap: ParentMap) -> Tensor:
     """Inverse of :func:`_slot_fill`: fine voxel rows from their slots (zeros without one)."""
-    rows = buf.index_select(0, pmap.slot)
+    return _rows_read(buf, pmap.slot, pmap)
+
+
+def _rows_read(buf: Tensor, rows: Tensor, pmap: ParentMap) -> Tensor:
+    """Fine voxel rows from ``buf`` at ``rows`` (one per paired fine voxel; zeros for the
+    fine voxels without a parent)."""
+    picked = buf.index_select(0, rows)
     if pmap.fine_idx is None:
-        return rows
+        return picked
     out = buf.new_zeros((pmap.n_fine, buf.shape[1]))
-    return out.index_copy_(0, pmap.fine_idx, rows)
+    return out.index_copy_(0, pmap.fine_idx, picked)
 
 
 class SlotConv(Function):
@@ -637,10 +643,14 @@ class SlotConvTranspose(Function):
     @staticmethod
     def forward(ctx: Any, x: Tensor, weight: Tensor, pmap: ParentMap) -> Tensor:
         kv, c_in, c_out = weight.shape
-        w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
-        y = forward_mm(product_input(x.contiguous(), weight), w).view(-1, c_out)  # (n_coarse * K)
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
+        if x.dtype == weight.dtype:  # one batched product, offset-major: no weight copy
+            y = torch.matmul(x.contiguous(), weight).view(-1, c_out)  # (K * n_coarse)
+            rows = pmap.kidx * pmap.n_coarse + pmap.coarse_idx
+            return _rows_read(y, rows, pmap)
+        w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
+        y = forward_mm(product_input(x.contiguous(), weight), w).view(-1, c_out)  # (n_coarse * K)
         return _accumulate(x, _slot_read(y, pmap))
 
     @staticmethod

@@ -92,9 +92,21 @@ class _Packer:
 
 
 def _split(coords: Tensor, unit: int) -> tuple[Tensor, Tensor]:
-    """Batch column and x, y, z in units of ``unit`` (int64)."""
+    """Batch column and x, y, z in units of ``unit`` (int64; floor division, an arithmetic
+    shift for powers of two)."""
     c = coords.long()
-    return c[:, 0], torch.div(c[:, 1:], unit, rounding_mode="floor")
+    xyz = c[:, 1:]
+    if unit == 1:
+        return c[:, 0], xyz
+    if unit & (unit - 1) == 0:
+        return c[:, 0], xyz >> (unit.bit_length() - 1)
+    return c[:, 0], torch.div(xyz, unit, rounding_mode="floor")
+
+
+def _box(xyz: Tensor) -> tuple[Tensor, Tensor]:
+    """Lowest and highest x, y, z (3,) of non-empty rows."""
+    lo, hi = torch.aminmax(xyz, dim=0)
+    return lo, hi
 
 
 class KernelMap:
@@ -194,11 +206,21 @@ class KernelMap:
         if offsets not in self._joined:
             if not self._pairs:
                 self._derive_pairs()
-            none = torch.empty(0, dtype=torch.long, device=self.device)
-            pairs = [self._pairs[k] for k in offsets]
-            a = torch.cat([none, *(a for a, _ in pairs)])
-            b = torch.cat([none, *(b for _, b in pairs)])
-            bounds = [0, *itertools.accumulate(a.numel() for a, _ in pairs)]
+            assert self._flat is not None
+            counts = self.counts
+            bounds = [0, *itertools.accumulate(counts[k] for k in offsets)]
+            if all(x < y for x, y in itertools.pairwise(offsets)):
+                # the flat pairs are offset-major: a mask over their offsets keeps the order
+                k_idx, a_idx, b_idx = self._flat
+                keep = torch.zeros(self.kernel_volume, dtype=torch.bool, device=self.device)
+                keep[list(offsets)] = True
+                mask = keep.index_select(0, k_idx)
+                a, b = a_idx[mask], b_idx[mask]
+            else:
+                none = torch.empty(0, dtype=torch.long, device=self.device)
+                pairs = [self._pairs[k] for k in offsets]
+                a = torch.cat([none, *(a for a, _ in pairs)])
+                b = torch.cat([none, *(b for _, b in pairs)])
             self._joined[offsets] = (a, b, bounds)
         return self._joined[offsets]
 
@@ -349,9 +371,13 @@ def build_kernel_map(
         return KernelMap(n_a, n_b, table, centre, same)
     a_batch, a_xyz = _split(a_coords, unit)
     b_batch, b_xyz = (a_batch, a_xyz) if same else _split(b_coords, unit)
-    lo = torch.minimum(a_xyz.min(0).values, b_xyz.min(0).values + offsets.min(0).values)
-    hi = torch.maximum(a_xyz.max(0).values, b_xyz.max(0).values + offsets.max(0).values)
-    num_batches = int(torch.maximum(a_batch.max(), b_batch.max())) + 1
+    off_lo, off_hi = _box(offsets)
+    a_lo, a_hi = _box(a_xyz)
+    b_lo, b_hi = (a_lo, a_hi) if same else _box(b_xyz)
+    lo = torch.minimum(a_lo, b_lo + off_lo)
+    hi = torch.maximum(a_hi, b_hi + off_hi)
+    batch_max = a_batch.max() if same else torch.maximum(a_batch.max(), b_batch.max())
+    num_batches = int(batch_max) + 1
     packer = _Packer.covering(lo, hi, num_batches)
     key_dtype = torch.int32 if packer.volume < _INT32_LIMIT else torch.long
     a_keys = packer.keys(a_batch, a_xyz).to(key_dtype)
@@ -366,13 +392,36 @@ def build_kernel_map(
     return KernelMap(n_a, n_b, table, centre, same)
 
 
+def _dense_enough(volume: int, n: int) -> bool:
+    """Whether a lookup volume of ``volume`` cells is cheap next to ``n`` keys."""
+    return volume <= DENSE_LIMIT and volume <= DENSE_RATIO * max(n, 1)
+
+
+def _unique_keys(keys: Tensor, volume: int) -> tuple[Tensor, Tensor]:
+    """``torch.unique(keys, sorted=True, return_inverse=True)`` for keys in
+    ``[0, volume)``: through an occupancy volume when it is small, which needs no sort."""
+    if not _dense_enough(volume, keys.numel()):
+        return torch.unique(keys, sorted=True, return_inverse=True)
+    occupied = torch.zeros(volume, dtype=torch.bool, device=keys.device)
+    occupied.index_fill_(0, keys, True)
+    unique = occupied.nonzero().squeeze(1)
+    rank = torch.empty(volume, dtype=torch.long, device=keys.device)
+    rank.index_copy_(0, unique, torch.arange(unique.numel(), device=keys.device))
+    return unique, rank.index_select(0, keys)
+
+
 def count_duplicates(coords: Tensor) -> int:
     """Number of rows of (N, 4) integer coordinates that repeat an earlier row."""
     if coords.shape[0] < 2:
         return 0
     batch, xyz = _split(coords, 1)
-    packer = _Packer.covering(xyz.min(0).values, xyz.max(0).values, int(batch.max()) + 1)
-    keys = torch.sort(packer.keys(batch, xyz)).values
+    packer = _Packer.covering(*_box(xyz), int(batch.max()) + 1)
+    keys = packer.keys(batch, xyz)
+    if _dense_enough(packer.volume, keys.numel()):
+        cells = torch.zeros(packer.volume, dtype=torch.int32, device=keys.device)
+        cells.index_add_(0, keys, torch.ones_like(keys, dtype=torch.int32))
+        return keys.numel() - int(torch.count_nonzero(cells))
+    keys = torch.sort(keys).values
     return int(torch.count_nonzero(keys[1:] == keys[:-1]))
 
 
@@ -388,8 +437,8 @@ def downsample_coords(coords: Tensor, stride: int, factor: int) -> tuple[Tensor,
         return coords.new_zeros((0, 4), dtype=torch.int32), torch.zeros(
             0, dtype=torch.long, device=coords.device
         )
-    packer = _Packer.covering(xyz.min(0).values, xyz.max(0).values, int(batch.max()) + 1)
-    keys, parent = torch.unique(packer.keys(batch, xyz), sorted=True, return_inverse=True)
+    packer = _Packer.covering(*_box(xyz), int(batch.max()) + 1)
+    keys, parent = _unique_keys(packer.keys(batch, xyz), packer.volume)
     cb, cxyz = packer.unpack(keys)
     coarse = torch.cat([cb.unsqueeze(1), cxyz * coarse_stride], 1).to(torch.int32)
     return coarse, parent
@@ -474,8 +523,8 @@ def build_parent_map(
     coarse_stride = stride * factor
     fb, fxyz = _split(fine_coords, coarse_stride)
     cb, cxyz = _split(coarse_coords, coarse_stride)
-    lo = torch.minimum(fxyz.min(0).values, cxyz.min(0).values)
-    hi = torch.maximum(fxyz.max(0).values, cxyz.max(0).values)
+    (f_lo, f_hi), (c_lo, c_hi) = _box(fxyz), _box(cxyz)
+    lo, hi = torch.minimum(f_lo, c_lo), torch.maximum(f_hi, c_hi)
     packer = _Packer.covering(lo, hi, int(torch.maximum(fb.max(), cb.max())) + 1)
     ckeys, perm = torch.sort(packer.keys(cb, cxyz))
     fkeys = packer.keys(fb, fxyz)
