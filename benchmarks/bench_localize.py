@@ -47,25 +47,36 @@ def simulated_pairs(
     preset: str, count: int
 ) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
     """Up to ``count`` (livox, velodyne) pairs of a simulated dataset and T_livox_velodyne."""
-    from vinelpr.datasets import load_dataset, read_calibration_yaml
-    from vinelpr.fusion import pair_by_timestamp
-    from vinelpr.fusion.dataset import relative_extrinsic
-    from vinelpr.io import read_cloud
     from vinelpr.sim import simulate
 
     with tempfile.TemporaryDirectory() as folder:
         simulate(preset=preset, seed=0, out=folder, workers=1, progress=False)
-        manifest = load_dataset(folder, warn=False)
-        extrinsic = relative_extrinsic(read_calibration_yaml(folder))
-        pairs: list[tuple[np.ndarray, np.ndarray]] = []
-        for _, rows in manifest.groups(("site", "campaign", "run")):
-            run = manifest.select(rows)
-            livox, velodyne = run.where(sensor="livox"), run.where(sensor="velodyne")
-            pairing = pair_by_timestamp(livox.timestamp, velodyne.timestamp)
-            for i, j in zip(pairing.reference, pairing.partner, strict=True):
-                pairs.append((read_cloud(livox.path[i]), read_cloud(velodyne.path[j])))
-        step = max(1, len(pairs) // count)
-        return pairs[::step][:count], extrinsic
+        return dataset_pairs(folder, count)
+
+
+def dataset_pairs(
+    folder: str, count: int
+) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray]:
+    """Up to ``count`` (livox, velodyne) pairs, evenly spread, of a dataset with both
+    sensors (a simulated one, or ``vinelpr demo``'s ``runs/demo/data``) and
+    T_livox_velodyne."""
+    from vinelpr.datasets import load_dataset, read_calibration_yaml
+    from vinelpr.fusion import pair_by_timestamp
+    from vinelpr.fusion.dataset import relative_extrinsic
+    from vinelpr.io import read_cloud
+
+    manifest = load_dataset(folder, warn=False)
+    extrinsic = relative_extrinsic(read_calibration_yaml(folder))
+    found: list[tuple[str, str]] = []
+    for _, rows in manifest.groups(("site", "campaign", "run")):
+        run = manifest.select(rows)
+        livox, velodyne = run.where(sensor="livox"), run.where(sensor="velodyne")
+        pairing = pair_by_timestamp(livox.timestamp, velodyne.timestamp)
+        for i, j in zip(pairing.reference, pairing.partner, strict=True):
+            found.append((livox.path[i], velodyne.path[j]))
+    step = max(1, len(found) // count)
+    chosen = found[::step][:count]
+    return [(read_cloud(a), read_cloud(b)) for a, b in chosen], extrinsic
 
 
 def _spin(deadline: float) -> None:

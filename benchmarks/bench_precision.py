@@ -13,6 +13,7 @@ precisions (BatchNorm folded), and the protocol evaluated on each: R@1 / R@1% pe
 descriptors' relative difference and how often the top-1 candidate is the same.
 
     python benchmarks/bench_precision.py [--rounds 9] [--threads 1 --product-workers 2]
+    python benchmarks/bench_precision.py --data runs/demo/data --warmup 300 --scans 16
     python benchmarks/bench_precision.py --run runs/demo --sensor fused \
         [--head runs/demo/models/fused/rerank_q_d_sc.pt]
 """
@@ -32,7 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_localize import simulated_pairs
+from bench_localize import dataset_pairs, simulated_pairs
 
 
 def speed(args: argparse.Namespace) -> None:
@@ -48,7 +49,11 @@ def speed(args: argparse.Namespace) -> None:
     torch.manual_seed(0)
     # every round sees new scans: the products' kernels are set up per shape, and a robot
     # never sees the same scan twice
-    pairs, extrinsic = simulated_pairs("tiny", args.scans * (args.rounds + 1))
+    wanted = args.scans * args.rounds + args.warmup
+    if args.data:
+        pairs, extrinsic = dataset_pairs(args.data, wanted)
+    else:
+        pairs, extrinsic = simulated_pairs("tiny", wanted)
     fusion = FusionConfig()
     clouds = [
         fuse_livox_velodyne(
@@ -65,20 +70,23 @@ def speed(args: argparse.Namespace) -> None:
     ]
     model, _ = fold_batchnorm(build_model("minkunext_vine").eval())
     describer = ModelDescriber(model, batch_size=1)
+    times: dict[str, list[float]] = {"float32": [], "bfloat16": []}
+    order = ["float32", "bfloat16"]
+    warmup = clouds[: max(1, min(args.warmup, len(clouds) // 2))]
+    timed = clouds[len(warmup) :]
+    rounds = [timed[i :: args.rounds] for i in range(args.rounds)]
+    source = args.data or "simulated 'tiny'"
     print(
-        f"full-size fused MinkUNeXt-VINE, BatchNorm folded, {args.scans} new simulated "
-        f"'tiny' fused scans per round (of {len(clouds)}), one per forward; "
+        f"full-size fused MinkUNeXt-VINE, BatchNorm folded; {len(warmup)} warm-up scans, then "
+        f"{len(rounds[0])} new {source} fused scans per round, one per forward; "
         f"{torch.get_num_threads()} torch thread(s), {args.product_workers} product "
         f"worker(s); native bfloat16 products: "
         f"{'yes' if native_bfloat16() else 'no'}"
     )
-    times: dict[str, list[float]] = {"float32": [], "bfloat16": []}
-    order = ["float32", "bfloat16"]
-    rounds = [clouds[i :: args.rounds + 1] for i in range(args.rounds + 1)]
     for precision in order:  # warm-up on scans of their own (and the bfloat16 weight copies)
         set_product_precision(model, precision)
-        describer.describe_clouds(rounds[0])
-    for r, scans in enumerate(rounds[1:]):
+        describer.describe_clouds(warmup)
+    for r, scans in enumerate(rounds):
         for precision in order if r % 2 == 0 else order[::-1]:
             set_product_precision(model, precision)
             t0 = time.perf_counter()
@@ -153,7 +161,11 @@ def recall(args: argparse.Namespace) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--rounds", type=int, default=9)
-    parser.add_argument("--scans", type=int, default=8, help="simulated scans per round")
+    parser.add_argument("--scans", type=int, default=4, help="new scans per round")
+    parser.add_argument("--warmup", type=int, default=8, help="scans described first")
+    parser.add_argument(
+        "--data", default=None, help="a dataset with Livox and Velodyne scans (default: simulate)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--product-workers", type=int, default=2)
     parser.add_argument("--run", default=None, help="a trained run (part 2)")
