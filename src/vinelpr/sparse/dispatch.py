@@ -23,8 +23,9 @@ SLOT_MIN_OCCUPANCY = 0.2
 #: ``auto`` computes a forward products first (col2im) only when at least this fraction
 #: of the (output, offset) neighbours exists ...
 COL2IM_MIN_DENSITY = 0.5
-#: ... and its (inputs x offsets x output channels) products take at most this many bytes.
-COL2IM_MAX_BYTES = 1 << 26
+#: ... and its (inputs x offsets x output channels) products take at most this many bytes
+#: (they stay in the caches: beyond, per-offset pairs win).
+COL2IM_MAX_BYTES = 1 << 23
 
 
 def products_first(kmap: KernelMap, c_in: int, c_out: int, transposed: bool, feats: Tensor) -> bool:
@@ -32,10 +33,12 @@ def products_first(kmap: KernelMap, c_in: int, c_out: int, transposed: bool, fea
 
     One (n_in, C_in) @ (C_in, K * C_out) product and a gather of the narrow output side
     replace the per-offset gathers of the wide input, their small products and a scatter.
-    Measured on 2 CPU threads (MinkUNeXt-VINE's 128 -> 32 layer on 2,058 voxels): 3.2 ms
-    against 4.2 ms. It pays for wide inputs and narrow outputs on dense maps with enough
-    rows, and only where the one product can use a second torch thread (on one thread it
-    loses: 5.6 ms against 4.3 ms); CPU only.
+    It pays a little for wide inputs and narrow outputs on dense maps whose products stay
+    in the caches, where the one product can use a second torch thread; CPU only.
+    Measured on 2 CPU cores, 128 -> 32 channels, k3: MinkUNeXt-VINE's layer on 2,058
+    voxels 2.5 against 2.6 ms (the 10k-voxel network 2 % faster, interleaved); 2,000
+    vineyard voxels 3.3-3.5 against 3.0-3.9 ms; 5,000 voxels 9.1 against 6.7 ms (so the
+    products are capped at :data:`COL2IM_MAX_BYTES`); on one thread 5.6 against 4.3 ms.
     """
     if feats.device.type != "cpu" or torch.get_num_threads() < 2 or c_in <= c_out:
         return False
