@@ -646,7 +646,8 @@ class SlotConvTranspose(Function):
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
         if x.dtype == weight.dtype:  # one batched product, offset-major: no weight copy
-            y = torch.matmul(x.contiguous(), weight).view(-1, c_out)  # (K * n_coarse)
+            x = x.contiguous()
+            y = torch.bmm(x.expand(kv, *x.shape), weight).view(-1, c_out)  # (K * n_coarse)
             rows = pmap.kidx * pmap.n_coarse + pmap.coarse_idx
             return _rows_read(y, rows, pmap)
         w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
