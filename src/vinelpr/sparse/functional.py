@@ -344,6 +344,24 @@ def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan:
     run_split(blocks, starts, n_out * m * c_in * c_out)
 
 
+def _halved_product(out: Tensor, x: Tensor, weight: Tensor) -> None:
+    """``out = x @ weight`` in two row halves over the product workers when they are on
+    (the products in ``x``'s dtype, written in ``out``'s): the identity offset of a
+    submanifold map, or every offset of a products-first forward."""
+    n = x.shape[0]
+    halves = [(0, n // 2), (n // 2, n)] if n >= 2 else [(0, n)]
+
+    def products(items: Sequence[int]) -> None:
+        for j in items:
+            s, e = halves[j]
+            if out.dtype == x.dtype:
+                forward_mm(x[s:e], weight, out=out[s:e])
+            else:
+                out[s:e].copy_(forward_mm(x[s:e], weight))
+
+    run_split(products, range(len(halves)), n * weight.shape[0] * weight.shape[1])
+
+
 def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> None:
     """Every offset products first: ``y = x @ [W_0 ... W_K-1]`` in one product (in two row
     halves over the product workers), then ``out[b] = sum_k y[in(b, k), k]`` block by block
@@ -353,15 +371,7 @@ def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> No
     w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
     y = x.new_empty((n_in * kv + 1, c_out))
     y[n_in * kv].zero_()
-    products = y[: n_in * kv].view(n_in, kv * c_out)
-    halves = [(0, n_in // 2), (n_in // 2, n_in)] if n_in >= 2 else [(0, n_in)]
-
-    def multiply(items: Sequence[int]) -> None:
-        for j in items:
-            s, e = halves[j]
-            forward_mm(x[s:e], w, out=products[s:e])
-
-    run_split(multiply, range(len(halves)), n_in * c_in * kv * c_out)
+    _halved_product(y[: n_in * kv].view(n_in, kv * c_out), x, w)
     table = sides.kmap.table(sides.out_side)
     steps = torch.arange(kv, device=x.device, dtype=torch.long)
     index = (table.long() * kv + steps).masked_fill_(table == n_in, n_in * kv)
@@ -438,23 +448,6 @@ def _gather_backward(
 # --------------------------------------------------------------------------- function
 
 
-def _centre_product(out: Tensor, x: Tensor, weight: Tensor) -> None:
-    """``out = x @ weight`` (the identity offset of a submanifold map), in two row halves
-    over the product workers when they are on."""
-    n = x.shape[0]
-    halves = [(0, n // 2), (n // 2, n)] if n >= 2 else [(0, n)]
-
-    def products(items: Sequence[int]) -> None:
-        for j in items:
-            s, e = halves[j]
-            if out.dtype == x.dtype:
-                torch.mm(x[s:e], weight, out=out[s:e])
-            else:
-                out[s:e].copy_(forward_mm(x[s:e], weight))
-
-    run_split(products, range(len(halves)), n * weight.shape[0] * weight.shape[1])
-
-
 def check_products(x: Tensor, weight: Tensor) -> None:
     """Raise when the weight's dtype differs from the features' and autograd would record
     the products: reduced-precision products are for inference only."""
@@ -504,7 +497,7 @@ class SparseConv(Function):
         plan = _with_centre(sides, forward_plan)
         out = result
         if ident is not None and ident not in plan:
-            _centre_product(out, x, weight[ident])
+            _halved_product(out, x, weight[ident])
         else:
             out.zero_()
         if plan:
