@@ -686,6 +686,48 @@ def test_two_product_workers_give_bit_identical_outputs(monkeypatch, algorithm: 
         workers.set_product_workers(3)
 
 
+@pytest.mark.parametrize("transposed", [False, True])
+def test_per_offset_forward_splits_its_output_blocks_over_two_workers(
+    monkeypatch, transposed: bool
+) -> None:
+    """Two product workers take one half of the output blocks each: the outputs equal the
+    dense reference and, bit for bit, one worker's. Outputs whose pairs are not in block
+    order (here the shuffled side of a transposed map) stay on one thread."""
+    from vinelpr.sparse import workers
+
+    monkeypatch.setattr(workers, "MIN_SPLIT_WORK", 0)
+    monkeypatch.setattr(functional, "JOINED_MAX_BYTES", 0)  # per-offset, block by block
+    groups = []
+    real_run_split = workers.run_split
+
+    def counting(run, items, work):
+        if run.__name__ == "blocks":
+            groups.append(len(items))
+        return real_run_split(run, items, work)
+
+    monkeypatch.setattr("vinelpr.sparse.functional.run_split", counting)
+    coords = random_coords(41, (600, 400), extent=12, origin=-6)  # rows in random order
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    feats = feats_for(coords.shape[0], 6, 0)
+    weight = feats_for(27 * 6, 5, 1).view(27, 6, 5)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            serial = sparse_conv(feats, weight, kmap, transposed, "pairs", "pairs")
+            workers.set_product_workers(2)
+            groups.clear()
+            split = sparse_conv(feats, weight, kmap, transposed, "pairs", "pairs")
+    finally:
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+    assert groups == [1 if transposed else 2]
+    assert torch.equal(serial, split)
+    # transposed over a submanifold map: the convolution with the mirrored kernel
+    reference_weight = weight.flip(0) if transposed else weight
+    torch.testing.assert_close(split, dense_conv(coords, feats, reference_weight, 3, 1, 1, coords))
+
+
 def test_a_forked_child_starts_with_one_product_worker() -> None:
     import multiprocessing
 

@@ -53,7 +53,7 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import KernelMap, ParentMap
-from vinelpr.sparse.workers import run_split
+from vinelpr.sparse.workers import product_workers, run_split
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
 #: with more threads the blocks grow, so each parallel operation has enough work).
@@ -159,31 +159,43 @@ def _weights(weight: Tensor, plan: Plan) -> Tensor:
 # --------------------------------------------------------------------------- pairs
 
 
-def _pair_slices(sides: _Sides, offsets: list[int], block_side: str, rows: int) -> tuple[list, int]:
-    """(offset, in_idx, out_idx) slices of at most ``rows`` pairs, and the longest slice.
+def _pair_slices(
+    sides: _Sides, offsets: list[int], block_side: str, rows: int, min_blocks: int = 1
+) -> tuple[list[list], int]:
+    """(offset, in_idx, out_idx) slices of at most ``rows`` pairs, grouped by block, and
+    the longest slice.
 
     Block-major when the map allows it: all offsets of one block of ``rows`` consecutive
-    ``block_side`` voxels before the next block, so the rows they touch stay in cache.
+    ``block_side`` voxels before the next block, so the rows they touch stay in cache;
+    the slices of distinct blocks touch distinct ``block_side`` rows. Few blocks are
+    merged into one (fewer, larger operations beat cache locality), but into no fewer
+    than ``min_blocks``. Without block order (unsorted coordinates) all slices form one
+    group, offset by offset.
     """
     n = sides.kmap.n_b if block_side == "b" else sides.kmap.n_a
-    if n <= 4 * rows:  # few blocks: fewer, larger operations beat cache locality
-        rows = max(n, 1)
+    if n <= 4 * rows:
+        rows = max(-(-n // max(min_blocks, 1)), 1)
     splits = sides.kmap.blocks(block_side, rows)
-    slices = []
+    groups: list[list] = []
     if splits is None:
+        serial = []
         for k in offsets:
             i, o = sides.pair(k)
             for s in range(0, i.numel(), rows):
-                slices.append((k, i[s : s + rows], o[s : s + rows]))
+                serial.append((k, i[s : s + rows], o[s : s + rows]))
+        groups.append(serial)
     else:
         for j in range(len(splits[0]) - 1):
+            block = []
             for k in offsets:
                 lo, hi = splits[k][j], splits[k][j + 1]
                 if lo < hi:
                     i, o = sides.pair(k)
-                    slices.append((k, i[lo:hi], o[lo:hi]))
-    longest = max((sl[1].numel() for sl in slices), default=0)
-    return slices, longest
+                    block.append((k, i[lo:hi], o[lo:hi]))
+            if block:
+                groups.append(block)
+    longest = max((sl[1].numel() for group in groups for sl in group), default=0)
+    return groups, longest
 
 
 def _pair_rows(channels: int, x: Tensor) -> int:
@@ -265,13 +277,24 @@ def _pairs_forward(
         _pairs_forward_joined(out, x, weight, sides, offsets)
         return
     rows = _pair_rows(c_in, x)
-    slices, longest = _pair_slices(sides, offsets, sides.out_side, rows)
-    gbuf = x.new_empty((longest, c_in))
-    ybuf = x.new_empty((longest, c_out))
-    for k, i, o in slices:
-        n = i.numel()
-        g = _gather(x, i, gbuf[:n])
-        out.index_add_(0, o, _accumulate(out, forward_mm(g, weight[k], out=ybuf[:n])))
+    # with product workers on, at least two blocks of outputs: one per worker
+    halves = 2 if product_workers() == 2 and torch.get_num_threads() == 1 else 1
+    groups, longest = _pair_slices(sides, offsets, sides.out_side, rows, halves)
+
+    def blocks(items: Sequence[int]) -> None:
+        gbuf = x.new_empty((longest, c_in))  # scratch buffers per thread
+        ybuf = x.new_empty((longest, c_out))
+        for j in items:
+            for k, i, o in groups[j]:
+                n = i.numel()
+                g = _gather(x, i, gbuf[:n])
+                y = forward_mm(g, weight[k], out=ybuf[:n])
+                out.index_add_(0, o, _accumulate(out, y))
+
+    # groups of distinct blocks write distinct output rows (one group when unordered) and
+    # each row adds its offsets in the serial order: no race, nothing depends on timing
+    pairs = sum(sl[1].numel() for group in groups for sl in group)
+    run_split(blocks, range(len(groups)), pairs * c_in * c_out)
 
 
 def _pairs_backward(
@@ -289,7 +312,8 @@ def _pairs_backward(
         _pairs_backward_joined(gx, gw, done, x, weight, grad, sides, offsets)
         return
     rows = _pair_rows(c_out, x)
-    slices, longest = _pair_slices(sides, offsets, sides.in_side, rows)
+    groups, longest = _pair_slices(sides, offsets, sides.in_side, rows)
+    slices = [sl for group in groups for sl in group]
     gobuf = x.new_empty((longest, c_out))
     xbuf = x.new_empty((longest, c_in))
     ybuf = x.new_empty((longest, c_in))

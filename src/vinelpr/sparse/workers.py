@@ -6,7 +6,11 @@ thread stays steady but leaves the second core idle. With ``set_product_workers(
 one torch thread, the coarse levels' per-offset products (small matrices against wide
 weights: the bulk of a MinkUNeXt-VINE forward) are split between the calling thread and
 one helper thread, each writing its own rows of the result, so results are bit-identical
-to the serial order. A waiting thread sleeps instead of spinning.
+to the serial order. On larger maps the per-offset forward splits its output rows in
+two halves instead, gathers, products and scatters included; every output row adds its
+offsets in the serial order, and the products of half the rows equal those of all rows
+wherever the matrix product's rows do not depend on the row count (tested). A waiting
+thread sleeps instead of spinning.
 """
 
 from __future__ import annotations
