@@ -215,12 +215,16 @@ def _add_weight_grad(gw: Tensor, done: list[bool], k: int, xi: Tensor, go: Tenso
 
 
 def _joined(sides: _Sides, offsets: list[int], channels: int, x: Tensor) -> bool:
-    """Whether the per-offset passes gather and scatter all offsets at once."""
+    """Whether the per-offset passes gather and scatter all offsets at once (the budget
+    grows with the threads that share the products: torch's, or the product workers)."""
     if x.device.type != "cpu":  # CUDA adds colliding rows with atomics: keep one per offset
         return False
     counts = sides.kmap.counts
     rows = sum(counts[k] for k in offsets)
-    return rows * channels * x.element_size() <= JOINED_MAX_BYTES * _parallelism(x.device)
+    threads = _parallelism(x.device)
+    if threads == 1:
+        threads = product_workers()
+    return rows * channels * x.element_size() <= JOINED_MAX_BYTES * threads
 
 
 def _pairs_forward_joined(
