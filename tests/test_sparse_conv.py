@@ -743,6 +743,74 @@ def test_a_forked_child_starts_with_one_product_worker() -> None:
         workers.set_product_workers(1)
 
 
+def _with_two_workers(monkeypatch):
+    from vinelpr.sparse import workers
+
+    monkeypatch.setattr(workers, "MIN_SPLIT_WORK", 0)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    workers.set_product_workers(2)
+    return workers, before
+
+
+def test_a_held_back_helper_leaves_every_item_to_the_caller(monkeypatch) -> None:
+    """While the helper thread cannot run (a busy CPU), the caller runs every item itself
+    and returns without waiting for it; each item runs exactly once."""
+    import threading
+
+    workers, before = _with_two_workers(monkeypatch)
+    release = threading.Event()
+    try:
+        blocker = workers._State.pool.submit(release.wait, 30)  # holds the only helper
+        ran: list[tuple[int, str]] = []
+        workers.run_split(
+            lambda items: ran.extend((i, threading.current_thread().name) for i in items),
+            range(6),
+            work=1,
+        )
+        assert sorted(i for i, _ in ran) == list(range(6))
+        assert {name for _, name in ran} == {threading.current_thread().name}
+        release.set()
+        blocker.result(timeout=30)
+    finally:
+        release.set()
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+
+
+def test_items_are_shared_between_both_threads_and_errors_reach_the_caller(monkeypatch) -> None:
+    import threading
+
+    workers, before = _with_two_workers(monkeypatch)
+    try:
+        started = threading.Barrier(2, timeout=30)
+        names: dict[int, str] = {}
+
+        def run(items):  # the first two items meet: one on each thread
+            for i in items:
+                if i < 2:
+                    started.wait()
+                names[i] = threading.current_thread().name
+
+        workers.run_split(run, range(8), work=1)
+        assert sorted(names) == list(range(8))
+        assert len(set(names.values())) == 2
+
+        helper_failed = threading.Event()
+
+        def failing(items):
+            if threading.current_thread().name.startswith("vinelpr"):
+                helper_failed.set()
+                raise RuntimeError("helper item failed")
+            assert helper_failed.wait(30)  # the caller's first item waits for the helper's
+
+        with pytest.raises(RuntimeError, match="helper item failed"):
+            workers.run_split(failing, range(4), work=1)
+    finally:
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+
+
 # --------------------------------------------------------------------------- product dtype
 
 

@@ -4,18 +4,21 @@ On a CPU whose other cores are busy (a robot's drivers, SLAM and planning), a te
 OpenMP threads waits at its barriers and loses many times its idle speed; a single torch
 thread stays steady but leaves the second core idle. With ``set_product_workers(2)`` and
 one torch thread, the coarse levels' per-offset products (small matrices against wide
-weights: the bulk of a MinkUNeXt-VINE forward) are split between the calling thread and
+weights: the bulk of a MinkUNeXt-VINE forward) are shared between the calling thread and
 one helper thread, each writing its own rows of the result, so results are bit-identical
 to the serial order. On larger maps the per-offset forward splits its output rows in
 two halves instead, gathers, products and scatters included; every output row adds its
 offsets in the serial order, and the products of half the rows equal those of all rows
-wherever the matrix product's rows do not depend on the row count (tested). A waiting
+wherever the matrix product's rows do not depend on the row count (tested). Items are
+handed out one at a time to whichever thread is free, so the caller never waits for a
+helper that the scheduler holds back: it runs the remaining items itself. A waiting
 thread sleeps instead of spinning.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -65,9 +68,50 @@ def product_workers() -> int:
     return _State.workers
 
 
+class _Claims:
+    """Items handed out one at a time to whichever thread asks first; the caller waits
+    only for the items the helper has taken, not for a helper still waiting to run."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+        self.next = 0
+        self.helper_busy = 0
+        self.error: BaseException | None = None
+        self.changed = threading.Condition()
+
+    def take(self, by_helper: bool) -> int | None:
+        """The next item's position, or None when all are taken (or one failed)."""
+        with self.changed:
+            if self.next >= self.count or self.error is not None:
+                return None
+            self.next += 1
+            if by_helper:
+                self.helper_busy += 1
+            return self.next - 1
+
+    def stop(self, error: BaseException) -> None:
+        """Hand out nothing more (an item failed)."""
+        with self.changed:
+            if self.error is None:
+                self.error = error
+
+    def helper_done(self) -> None:
+        with self.changed:
+            self.helper_busy -= 1
+            self.changed.notify_all()
+
+    def wait_for_helper(self) -> None:
+        with self.changed:
+            while self.helper_busy:
+                self.changed.wait()
+
+
 def run_split(run: Callable[[Sequence[int]], None], items: Sequence[int], work: int) -> None:
-    """``run(items)``, split in two halves over two threads when product workers are on,
-    torch runs one intra-op thread, and ``work`` (multiply-adds) is large enough."""
+    """``run(items)``, shared item by item between the calling thread and the helper when
+    product workers are on, torch runs one intra-op thread, and ``work`` (multiply-adds)
+    is large enough: whichever thread is free runs the next item, so a helper that the
+    scheduler holds back (a busy CPU) costs no waiting; the caller then runs its share.
+    Each item must write its own rows: results do not depend on which thread ran it."""
     if (
         _State.workers < 2
         or _State.pool is None
@@ -77,15 +121,31 @@ def run_split(run: Callable[[Sequence[int]], None], items: Sequence[int], work: 
     ):
         run(items)
         return
-    half = len(items) // 2
+    claims = _Claims(len(items))
     inference = torch.is_inference_mode_enabled()
-    helper = _State.pool.submit(_as_caller, run, items[half:], inference)
-    run(items[:half])
-    helper.result()
+    _State.pool.submit(_as_helper, run, items, claims, inference)
+    try:
+        while (i := claims.take(by_helper=False)) is not None:
+            run(items[i : i + 1])
+    except BaseException as error:
+        claims.stop(error)
+        raise
+    finally:
+        claims.wait_for_helper()
+    if claims.error is not None:
+        raise claims.error
 
 
-def _as_caller(run: Callable[[Sequence[int]], None], items: Sequence[int], inference: bool) -> None:
-    """``run(items)`` on the helper thread in the caller's grad modes (they are per thread):
+def _as_helper(
+    run: Callable[[Sequence[int]], None], items: Sequence[int], claims: _Claims, inference: bool
+) -> None:
+    """The helper's share of ``items``, in the caller's grad modes (they are per thread):
     no autograd, and inference mode when the caller is in it."""
     with torch.inference_mode(inference), torch.no_grad():
-        run(items)
+        while (i := claims.take(by_helper=True)) is not None:
+            try:
+                run(items[i : i + 1])
+            except BaseException as error:
+                claims.stop(error)
+            finally:
+                claims.helper_done()
