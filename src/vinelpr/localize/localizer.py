@@ -61,7 +61,7 @@ DEFAULT_TOP_K = 10
 #: Torch intra-op threads for per-scan inference, and sparse product workers (threads
 #: that share the convolutions' per-offset products, :mod:`vinelpr.sparse.workers`). On
 #: 2 cores, one torch thread with two product workers is about as fast as two torch
-#: threads when idle and keeps its p95 within about 1.75-2.3x of that when two other
+#: threads when idle and keeps its p95 within about 1.7-2.3x of that when two other
 #: processes keep both cores busy, where a two-thread OpenMP team waits at its barriers
 #: and loses 5-66x (``benchmarks/bench_localize.py --load 2``).
 DEFAULT_THREADS = 1
