@@ -10,8 +10,9 @@ rounds are reported. Ours runs at 1 and 2 threads; spconv is correct only at 1 t
 (its CPU scatter races with more, so its 2-thread figures are marked with the error
 measured in this run); the reference is the obvious implementation (every offset
 searched with searchsorted, autograd through index_select -> mm -> index_add_). Last, a
-network of MinkUNeXt-VINE's shape on a 10k-voxel cloud, kernel maps built inside, with
-its exact work (multiply-adds of its convolution products) and this machine's dense
+network of MinkUNeXt-VINE's shape on a 10k-voxel cloud, kernel maps built inside every
+call (first, as in the library's models), with its exact work (multiply-adds of its
+convolution products) and this machine's dense
 matrix-product rate measured in the same run: the time the products alone would need,
 and the network against the bare products of its convolutions (the floor), timed back to
 back in every round, with the ratio's median and spread over the rounds (goals: forward
@@ -43,6 +44,7 @@ from vinelpr.sparse import (
     ConvTranspose3d,
     GeM,
     LayerNorm,
+    MapPlan,
     ParentMap,
     ReLU,
     SparseTensor,
@@ -352,10 +354,12 @@ def _down(c_in: int, c_out: int, block_out: int) -> nn.Sequential:
 
 
 class MinkUNeXtVineShape(nn.Module):
-    """A network of MinkUNeXt-VINE's shape (METHOD.md section 3), 192-d GeM output."""
+    """A network of MinkUNeXt-VINE's shape (METHOD.md section 3), 192-d GeM output; like
+    the library's sparse models it builds its last forward's kernel maps first."""
 
     def __init__(self) -> None:
         super().__init__()
+        self.map_plan: MapPlan | None = None
         self.conv0 = nn.Sequential(Conv3d(1, 32, 5), BatchNorm(32), ReLU())
         self.down1 = _down(32, 32, 32)
         self.down2 = _down(32, 32, 64)
@@ -367,15 +371,19 @@ class MinkUNeXtVineShape(nn.Module):
         self.up5 = ConvTranspose3d(192, 192, 2, stride=2)
         self.pool = GeM()
 
-    def forward(self, x: SparseTensor) -> Tensor:
-        x = self.conv0(x)
+    def forward(self, inputs: SparseTensor) -> Tensor:
+        if self.map_plan is not None:
+            inputs.manager.build_maps(self.map_plan)
+        x = self.conv0(inputs)
         x = self.down1(x)
         x = self.down2(x)
         d3 = self.down3(x)
         x = self.down4(d3)
         x = self.up4_post(self.up4(x, d3))
         x = self.block5(cat(x, d3))
-        return self.pool(self.up5(x))
+        out = self.pool(self.up5(x))
+        self.map_plan = inputs.manager.map_plan()
+        return out
 
 
 Product = tuple[int, int, int]  # (rows, inner, columns) of one matrix product
@@ -702,8 +710,8 @@ def main(argv: list[str] | None = None) -> int:
     n_params = sum(p.numel() for p in MinkUNeXtVineShape().parameters())
     print(
         f"\nMinkUNeXt-VINE-shaped network ({n_params:,} parameters) on {NETWORK_VOXELS} voxels "
-        "(0.6 m), kernel maps built inside every call; forward in eval mode without autograd, "
-        "forward+backward in train mode:"
+        "(0.6 m), kernel maps built inside every call (first, from the last call's plan); "
+        "forward in eval mode without autograd, forward+backward in train mode:"
     )
     for impl in impls:
         t = net[impl.name]

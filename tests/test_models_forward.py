@@ -95,6 +95,26 @@ def test_sparse_models_ignore_voxel_order_and_grid_shifts(models, clouds, name: 
             )
 
 
+@pytest.mark.parametrize("name", SPARSE)
+def test_sparse_models_build_the_last_forwards_maps_first(models, clouds, name: str) -> None:
+    """The second forward builds the first one's kernel maps before any layer runs: the
+    same maps, in the same order, and the same descriptors as a model without a plan."""
+    model = models[name].eval()
+    batch = collate_inputs(inputs_for(model, clouds))
+    model.map_plan = None
+    with torch.no_grad():
+        fresh = model(batch)["global"]
+        plan = model.map_plan
+        assert plan is not None and plan.entries[0][0] == (1, 1, model.config.conv0_kernel_size)
+        other = collate_inputs(inputs_for(model, clouds[::-1]))
+        planned = model(other)["global"]
+        model.map_plan = None
+        unplanned = model(other)["global"]
+    assert model.map_plan == plan
+    assert torch.equal(planned, unplanned)
+    torch.testing.assert_close(planned.flip(0), fresh, rtol=1e-4, atol=1e-5)
+
+
 def test_pointnetvlad_ignores_point_order(models, clouds) -> None:
     model = models["pointnetvlad"].eval()
     item = inputs_for(model, clouds[:1])[0]

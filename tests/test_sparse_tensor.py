@@ -16,6 +16,7 @@ from vinelpr.sparse import (
     Dropout,
     GeM,
     LayerNorm,
+    MapPlan,
     ReLU,
     SparseTensor,
     SparseTensorError,
@@ -274,3 +275,39 @@ def test_collate_errors() -> None:
         collate([cloud], 0.1, [np.zeros((2, 1))])
     with pytest.raises(SparseTensorError, match="channels"):
         collate([cloud, cloud], 0.1, [np.zeros((3, 1)), np.zeros((3, 2))])
+
+
+# --------------------------------------------------------------------------- map plans
+
+
+def _small_net() -> torch.nn.Module:
+    torch.manual_seed(0)
+    return torch.nn.Sequential(
+        Conv3d(4, 8, 3), Conv3d(8, 8, 2, stride=2), Conv3d(8, 16, 3, algorithm="pairs")
+    ).double()
+
+
+def test_a_map_plan_builds_the_same_maps_first_with_the_same_results() -> None:
+    net = _small_net()
+    first = make(0)
+    net(first)
+    plan = first.manager.map_plan()
+    assert [key for key, _ in plan.entries] == [(1, 1, 3), (1, 2, 2), (2, 2, 3)]
+    assert plan.entries[2][1]  # the per-offset pass derived the stride-2 map's pairs
+    other = make(1, counts=(40, 10))
+    prepared = SparseTensor(other.coords, other.feats)
+    prepared.manager.build_maps(plan)
+    assert prepared.manager.num_maps() == 3
+    assert prepared.manager.kernel_map(2, 2, 3).has_pairs
+    out = net(prepared)
+    assert prepared.manager.num_maps() == 3  # the forward built nothing more
+    assert torch.equal(out.feats, net(other).feats)
+    assert prepared.manager.map_plan() == other.manager.map_plan()
+
+
+def test_a_plan_from_another_input_stride_stops_quietly() -> None:
+    x = make(2)
+    x.manager.build_maps(MapPlan((((2, 4, 2), False), ((1, 1, 3), True))))
+    assert x.manager.num_maps() == 0
+    x.manager.build_maps(MapPlan())
+    assert x.manager.num_maps() == 0

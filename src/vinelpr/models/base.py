@@ -9,10 +9,17 @@ from pydantic import Field
 from torch import nn
 
 from vinelpr.config import PreprocessConfig, StrictModel
+from vinelpr.models.batch import unpack_batch
 from vinelpr.preprocess.backbone import ModelInputConfig
-from vinelpr.sparse import BatchNorm, Conv3d
+from vinelpr.sparse import BatchNorm, Conv3d, MapPlan, SparseTensor
 
-__all__ = ["DescriptorModel", "ModelConfig", "SparseModelConfig", "kaiming_init_sparse"]
+__all__ = [
+    "DescriptorModel",
+    "ModelConfig",
+    "SparseDescriptorModel",
+    "SparseModelConfig",
+    "kaiming_init_sparse",
+]
 
 
 class ModelConfig(StrictModel):
@@ -76,6 +83,36 @@ class DescriptorModel(nn.Module):
     def num_parameters(self) -> int:
         """Number of learnable scalars (buffers such as BatchNorm statistics excluded)."""
         return sum(p.numel() for p in self.parameters())
+
+
+class SparseDescriptorModel(DescriptorModel):
+    """A sparse-convolution backbone: :meth:`features` per voxel, then ``self.pool``.
+
+    Its forward first builds the kernel maps that the previous forward built (its
+    :class:`~vinelpr.sparse.MapPlan`, kept in ``map_plan``), one after another before any
+    product: built between large products, which evict the caches, the many small
+    operations of a map run several times slower (a full forward gains 3-4 %). The plan
+    depends on the architecture only; the first forward records it.
+    """
+
+    input_kind: ClassVar[str] = "sparse"
+    pool: nn.Module
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__(config)
+        self.map_plan: MapPlan | None = None
+
+    def features(self, x: SparseTensor) -> SparseTensor:
+        """Per-voxel output features of the backbone (before pooling)."""
+        raise NotImplementedError
+
+    def forward(self, batch: Any) -> dict[str, torch.Tensor]:
+        x = unpack_batch(batch, "sparse", self.name)
+        if self.map_plan is not None:
+            x.manager.build_maps(self.map_plan)
+        out = {"global": self.pool(self.features(x))}
+        self.map_plan = x.manager.map_plan()
+        return out
 
 
 def kaiming_init_sparse(module: nn.Module) -> None:

@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from pydantic import Field, model_validator
-from torch import Tensor, nn
+from torch import nn
 
-from vinelpr.models.base import DescriptorModel, SparseModelConfig, kaiming_init_sparse
-from vinelpr.models.batch import unpack_batch
+from vinelpr.models.base import SparseDescriptorModel, SparseModelConfig, kaiming_init_sparse
 from vinelpr.models.layers import ECABasicBlock, conv_bn_relu
 from vinelpr.sparse import Conv3d, ConvTranspose3d, GeM, SparseTensor
 
@@ -36,12 +33,11 @@ class MinkLoc3Dv2Config(SparseModelConfig):
         return self
 
 
-class MinkLoc3Dv2(DescriptorModel):
+class MinkLoc3Dv2(SparseDescriptorModel):
     """k5 stem, stages of [k2 s2 conv + BN + ReLU, ECA basic blocks], a feature pyramid of
     ``num_top_down`` levels (1x1 lateral convs, k2 s2 transposed convs, sums), GeM."""
 
     name = "minkloc3dv2"
-    input_kind = "sparse"
     config_class = MinkLoc3Dv2Config
 
     def __init__(self, config: MinkLoc3Dv2Config | None = None) -> None:
@@ -87,7 +83,3 @@ class MinkLoc3Dv2(DescriptorModel):
             side = self.lateral[i + 1](skips[-1 - i])
             y = up.replace(up.feats + side.feats)
         return y
-
-    def forward(self, batch: Any) -> dict[str, Tensor]:
-        x = unpack_batch(batch, "sparse", self.name)
-        return {"global": self.pool(self.features(x))}

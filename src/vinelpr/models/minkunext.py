@@ -7,13 +7,10 @@ tensor first, then the encoder tensor.
 
 from __future__ import annotations
 
-from typing import Any
-
 from pydantic import Field, field_validator
-from torch import Tensor, nn
+from torch import nn
 
-from vinelpr.models.base import DescriptorModel, SparseModelConfig, kaiming_init_sparse
-from vinelpr.models.batch import unpack_batch
+from vinelpr.models.base import SparseDescriptorModel, SparseModelConfig, kaiming_init_sparse
 from vinelpr.models.layers import MinkNeXtBlock, conv_bn_relu, tconv_bn_relu
 from vinelpr.sparse import Conv3d, ConvTranspose3d, GeM, SparseTensor, cat
 
@@ -80,12 +77,11 @@ class _Encoder(nn.Module):
         return outs
 
 
-class MinkUNeXtVine(DescriptorModel):
+class MinkUNeXtVine(SparseDescriptorModel):
     """MinkUNeXt-VINE: encoder, up4 + BN + ReLU onto stride 8, concatenation with the
     stride-8 encoder output, MinkNeXt block, up5 onto stride 4 (no BN/ReLU), GeM."""
 
     name = "minkunext_vine"
-    input_kind = "sparse"
     config_class = MinkUNeXtVineConfig
 
     def __init__(self, config: MinkUNeXtVineConfig | None = None) -> None:
@@ -106,19 +102,14 @@ class MinkUNeXtVine(DescriptorModel):
         y = self.block5(cat(self.up4(outs[4]), outs[3]))
         return self.up5(y)
 
-    def forward(self, batch: Any) -> dict[str, Tensor]:
-        x = unpack_batch(batch, "sparse", self.name)
-        return {"global": self.pool(self.features(x))}
 
-
-class MinkUNeXt(DescriptorModel):
+class MinkUNeXt(SparseDescriptorModel):
     """The full MinkUNeXt: MinkUNeXt-VINE's encoder and first decoder stage, then two more
     stages (transposed conv + BN + ReLU, concatenation, MinkNeXt block) down to stride 2,
     a 1x1 convolution with bias to the descriptor size, and GeM. The reference code's
     unused last stage is not built."""
 
     name = "minkunext"
-    input_kind = "sparse"
     config_class = MinkUNeXtConfig
 
     def __init__(self, config: MinkUNeXtConfig | None = None) -> None:
@@ -144,7 +135,3 @@ class MinkUNeXt(DescriptorModel):
         y = self.block6(cat(self.up5(y), outs[2]))
         y = self.block7(cat(self.up6(y), outs[1]))
         return self.final(y)
-
-    def forward(self, batch: Any) -> dict[str, Tensor]:
-        x = unpack_batch(batch, "sparse", self.name)
-        return {"global": self.pool(self.features(x))}

@@ -21,7 +21,7 @@ from vinelpr.sparse.nn import GELU, BatchNorm, Dropout, LayerNorm, ReLU
 from vinelpr.sparse.ops import cat
 from vinelpr.sparse.pooling import GeM, global_avg_pool, global_max_pool
 from vinelpr.sparse.quantize import collate, sparse_quantize
-from vinelpr.sparse.tensor import CoordinateManager, SparseTensor
+from vinelpr.sparse.tensor import CoordinateManager, MapPlan, SparseTensor
 from vinelpr.sparse.workers import product_workers, set_product_workers
 
 __all__ = [
@@ -34,6 +34,7 @@ __all__ = [
     "GeM",
     "KernelMap",
     "LayerNorm",
+    "MapPlan",
     "ParentMap",
     "ReLU",
     "SparseTensor",

@@ -170,6 +170,16 @@ class KernelMap:
                 self._counts = torch.count_nonzero(table != self.n_a, dim=0).tolist()
         return self._counts
 
+    @property
+    def has_pairs(self) -> bool:
+        """Whether the per-offset index pairs have been derived (see :meth:`pairs`)."""
+        return self._flat is not None
+
+    def prepare_pairs(self) -> None:
+        """Derive the per-offset index pairs now rather than on first use."""
+        if self._flat is None:
+            self._derive_pairs()
+
     def pairs(self, k: int) -> tuple[Tensor, Tensor] | None:
         """Index tensors ``(a_idx, b_idx)`` of offset ``k`` (b ascending); None when empty.
 
@@ -475,6 +485,15 @@ class ParentMap:
     def occupancy(self) -> float:
         """Mean fraction of the K child cells that are active per coarse voxel."""
         return self.coarse_idx.numel() / max(1, self.n_coarse * self.kernel_volume)
+
+    @property
+    def has_pairs(self) -> bool:
+        """Whether the pairs of :meth:`kernel_map` have been derived."""
+        return self._kernel_map is not None and self._kernel_map.has_pairs
+
+    def prepare_pairs(self) -> None:
+        """Build :meth:`kernel_map` and derive its per-offset pairs now."""
+        self.kernel_map().prepare_pairs()
 
     def kernel_map(self) -> KernelMap:
         """The same pairs as a :class:`KernelMap` (A = fine, B = coarse)."""

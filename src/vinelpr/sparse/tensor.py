@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor
 
@@ -20,6 +22,17 @@ from vinelpr.sparse.kernel_map import (
 _INT32_MAX = (1 << 31) - 1
 
 MapType = KernelMap | ParentMap
+#: (input stride, output stride, kernel size) of a map.
+MapKey = tuple[int, int, int]
+
+
+@dataclass(frozen=True)
+class MapPlan:
+    """The kernel maps one forward pass built, in the order it built them, each with
+    whether its per-offset pairs were derived: plain data, from
+    :meth:`CoordinateManager.map_plan`, for :meth:`CoordinateManager.build_maps`."""
+
+    entries: tuple[tuple[MapKey, bool], ...] = ()
 
 
 def _is_parent_kernel(kernel_size: int, factor: int) -> bool:
@@ -66,6 +79,26 @@ class CoordinateManager:
     def num_maps(self) -> int:
         """Number of kernel maps built so far."""
         return len(self._maps)
+
+    def map_plan(self) -> MapPlan:
+        """The maps built so far, in build order (see :class:`MapPlan`)."""
+        return MapPlan(tuple((key, kmap.has_pairs) for key, kmap in self._maps.items()))
+
+    def build_maps(self, plan: MapPlan) -> None:
+        """Build the maps of ``plan`` now, in its order, with their pairs where it says.
+
+        A network's maps built one after another, before its first product, run several
+        times faster than when each is built between large products, which evict the
+        caches its many small operations need. Entries whose input stride this batch
+        does not have (a plan of another network) end the build; the forward pass then
+        builds what it asks for as usual.
+        """
+        for (in_stride, out_stride, kernel_size), pairs in plan.entries:
+            if not self.has_stride(in_stride):
+                return
+            kmap = self.kernel_map(in_stride, out_stride, kernel_size)
+            if pairs:
+                kmap.prepare_pairs()
 
     def kernel_map(self, in_stride: int, out_stride: int, kernel_size: int) -> MapType:
         """Map of a convolution from ``in_stride`` to ``out_stride`` (a multiple of it).
