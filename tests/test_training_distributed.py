@@ -163,3 +163,35 @@ def test_two_processes_give_the_gradients_of_one_on_the_union_batch(tmp_path: Pa
         got = torch.load(tmp_path / f"sparse-{rank}.pt", weights_only=True)["grads"]
         for a, b in zip(got, expected, strict=True):
             assert torch.allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("fails", [False, True])
+def test_a_finished_rank_waits_for_its_peers_before_leaving_and_a_failed_one_does_not(
+    monkeypatch, fails: bool
+) -> None:
+    """run_training leaves the process group through a barrier only when it finished:
+    a rank that tears the group down while a peer's last collective is in flight can
+    abort at exit, and a rank leaving on an error must not wait for peers."""
+    from vinelpr.training import distributed, runner
+
+    calls: list[str] = []
+    context = distributed.DistContext(rank=0, world_size=2, owns_group=True)
+    monkeypatch.setattr(runner, "init_distributed", lambda device: context)
+    monkeypatch.setattr(distributed.dist, "is_initialized", lambda: True)
+    monkeypatch.setattr(distributed.dist, "barrier", lambda: calls.append("barrier"))
+    monkeypatch.setattr(distributed.dist, "destroy_process_group", lambda: calls.append("destroy"))
+
+    def fake_run(*args, **kwargs):
+        if fails:
+            raise RuntimeError("training failed")
+        return Path("run")
+
+    monkeypatch.setattr(runner, "_run", fake_run)
+    config = type("Config", (), {"train": type("Train", (), {"device": "cpu"})()})()
+    if fails:
+        with pytest.raises(RuntimeError, match="training failed"):
+            runner.run_training(config)
+        assert calls == ["destroy"]
+    else:
+        assert runner.run_training(config) == Path("run")
+        assert calls == ["barrier", "destroy"]

@@ -89,9 +89,17 @@ def init_distributed(device: str = "auto") -> DistContext:
     return DistContext(dist.get_rank(), dist.get_world_size(), local_rank, resolved, owns)
 
 
-def shutdown_distributed(context: DistContext) -> None:
-    """Leave the process group if :func:`init_distributed` joined it."""
+def shutdown_distributed(context: DistContext, wait_for_peers: bool = True) -> None:
+    """Leave the process group if :func:`init_distributed` joined it.
+
+    With ``wait_for_peers`` (a rank that finished normally) every rank first meets at a
+    barrier: a gloo rank that tore its group down while a peer's last collective was
+    still in flight was measured to abort at exit ("terminate called without an active
+    exception") in about one run in ten. A rank leaving on an error does not wait.
+    """
     if context.owns_group and dist.is_initialized():
+        if wait_for_peers:
+            dist.barrier()
         dist.destroy_process_group()
 
 

@@ -196,10 +196,13 @@ def run_training(
     :mod:`vinelpr.locking`); ``force`` breaks a stale lock left by a dead process.
     """
     context = init_distributed(config.train.device)
+    finished = False
     try:
-        return _run(config, resume, echo if context.is_main else _silent, context, force)
+        run = _run(config, resume, echo if context.is_main else _silent, context, force)
+        finished = True
+        return run
     finally:
-        shutdown_distributed(context)
+        shutdown_distributed(context, wait_for_peers=finished)
 
 
 def _silent(_: str) -> None:
