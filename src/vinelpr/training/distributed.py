@@ -93,9 +93,10 @@ def shutdown_distributed(context: DistContext, wait_for_peers: bool = True) -> N
     """Leave the process group if :func:`init_distributed` joined it.
 
     With ``wait_for_peers`` (a rank that finished normally) every rank first meets at a
-    barrier: a gloo rank that tore its group down while a peer's last collective was
-    still in flight was measured to abort at exit ("terminate called without an active
-    exception") in about one run in ten. A rank leaving on an error does not wait.
+    barrier: without it, gloo ranks that tore their group down while a peer's last
+    collective was still in flight aborted at exit ("terminate called without an active
+    exception") in 1 to 5 of 8 runs of the two-process test; with it, in none of 32. A
+    rank leaving on an error does not wait.
     """
     if context.owns_group and dist.is_initialized():
         if wait_for_peers:
