@@ -3,6 +3,9 @@
 - :func:`build_model` (``minkunext_vine``, ``minkunext``, ``minkloc3dv2``,
   ``pointnetvlad``): forward takes a batch from :func:`collate_inputs` and returns
   ``{"global": (B, D)}``;
+- :class:`SparseDescriptorModel`: the base of the sparse backbones (a subclass gives
+  ``features`` and ``pool``; the shared forward builds the kernel maps of the previous
+  forward first);
 - :class:`ScanContext`: handcrafted descriptor with ``describe(points)`` and
   ``distance(a, b)``;
 - :class:`ModelDescriber` / :class:`ScanContext` share one retrieval interface
@@ -13,7 +16,12 @@
 
 from __future__ import annotations
 
-from vinelpr.models.base import DescriptorModel, ModelConfig, SparseModelConfig
+from vinelpr.models.base import (
+    DescriptorModel,
+    ModelConfig,
+    SparseDescriptorModel,
+    SparseModelConfig,
+)
 from vinelpr.models.batch import BatchError, batch_to, collate_inputs, sparse_batch
 from vinelpr.models.checkpoint import (
     CHECKPOINT_VERSION,
@@ -70,6 +78,7 @@ __all__ = [
     "ScanContextConfig",
     "ScanContextDatabase",
     "ScanContextMatch",
+    "SparseDescriptorModel",
     "SparseModelConfig",
     "batch_to",
     "build_model",
