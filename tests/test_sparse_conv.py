@@ -141,6 +141,33 @@ def test_stride_one_conv_matches_dense(k: int, s: int, algorithm: str) -> None:
     check_against(sparse_fn, dense_fn, x.feats, conv.weight)
 
 
+@pytest.mark.parametrize("c_in", [1, 3])
+def test_gathering_every_offset_from_a_feature_volume_skips_the_table(c_in: int) -> None:
+    """A forward that gathers every offset of a densely looked-up map reads the features
+    from a volume and leaves the neighbour table unbuilt; the outputs equal the dense
+    reference and the table-based forward bit for bit, and the backward builds the table
+    when it needs it."""
+    coords = random_coords(77 + c_in, (150, 90), extent=10, origin=-5)
+    x = SparseTensor(coords, feats_for(coords.shape[0], c_in, 0))
+    conv = Conv3d(c_in, 6, 5, algorithm="im2col").double()
+    with torch.no_grad():
+        y = conv(x).feats
+    kmap = x.manager.kernel_map(1, 1, 5)
+    assert kmap.lookup is not None  # the table was never built
+    torch.testing.assert_close(y, dense_conv(coords, x.feats, conv.weight, 5, 1, 1, coords))
+    kmap.table("b")  # build it: the same forward now gathers through the table
+    assert kmap.lookup is None
+    with torch.no_grad():
+        assert torch.equal(conv(x).feats, y)
+    fresh = SparseTensor(coords, x.feats)
+    check_against(
+        lambda f: conv(fresh.replace(f)).feats,
+        lambda f, w: dense_conv(coords, f, w, 5, 1, 1, coords),
+        x.feats,
+        conv.weight,
+    )
+
+
 @pytest.mark.parametrize("dense_limit", [0, 1 << 24])
 def test_searchsorted_and_dense_lookup_agree_with_dense(dense_limit: int) -> None:
     coords = random_coords(3, (150, 100), extent=10, stride=2)

@@ -171,3 +171,19 @@ def test_manager_caches_coordinates_per_stride() -> None:
         m.coords(8)
     with pytest.raises(SparseTensorError, match="not a multiple"):
         m.kernel_map(2, 3, 3)
+
+
+def test_a_kernel_map_takes_either_its_table_or_a_lookup() -> None:
+    from vinelpr.sparse.kernel_map import DenseLookup, KernelMap
+
+    keys = torch.tensor([0, 2], dtype=torch.int32)
+    lookup = DenseLookup(keys, keys, torch.tensor([0, 1], dtype=torch.int32), 4)
+    with pytest.raises(SparseTensorError, match="table or a lookup"):
+        KernelMap(2, 2, None)
+    with pytest.raises(SparseTensorError, match="table or a lookup"):
+        KernelMap(2, 2, lookup.table(), lookup=lookup)
+    lazy = KernelMap(2, 2, None, lookup=lookup)
+    assert lazy.kernel_volume == 2 and lazy.lookup is lookup
+    # cell 0 + 1 and cell 2 + 1 are empty: only the zero offset pairs each voxel with itself
+    assert lazy.table("b").tolist() == [[0, 2], [1, 2]] and lazy.lookup is None
+    assert lazy.counts == [2, 0]

@@ -52,7 +52,7 @@ from torch import Tensor
 from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
-from vinelpr.sparse.kernel_map import KernelMap, ParentMap
+from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
 from vinelpr.sparse.workers import product_workers, run_split
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
@@ -349,12 +349,30 @@ def _rest(sides: _Sides, plan: Plan) -> list[int]:
     return [k for k in sides.offsets() if k not in plan]
 
 
+def _neighbour_source(x: Tensor, sides: _Sides, plan: Plan) -> tuple[Tensor, Any]:
+    """Rows to gather the planned neighbours from, and ``index(s, e)``: their rows for the
+    outputs ``s:e`` (offset-minor). A forward over every offset of a map whose dense
+    lookup was not turned into a table yet reads a volume of features, and the table is
+    never built; otherwise the table's rows of ``x`` with a zero row for the missing."""
+    kmap = sides.kmap
+    lookup = kmap.lookup
+    if (
+        lookup is not None
+        and not sides.transposed
+        and len(plan) == kmap.kernel_volume
+        and lookup.volume * x.shape[1] <= DENSE_LIMIT
+    ):
+        return lookup.feature_volume(x), lookup.queries
+    m = len(plan)
+    table = kmap.columns(sides.out_side, plan).reshape(-1)
+    return _padded(x), lambda s, e: table[s * m : e * m]
+
+
 def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan: Plan) -> None:
     m = len(plan)
     _, c_in, c_out = weight.shape
-    table = sides.kmap.columns(sides.out_side, plan).reshape(-1)
+    source, index = _neighbour_source(x, sides, plan)
     w = _weights(weight, plan).reshape(m * c_in, c_out)
-    xp = _padded(x)
     n_out = sides.n_out
     rows = _block_rows(m * c_in * x.element_size(), n_out, x.device)
     starts = range(0, n_out, rows)
@@ -363,7 +381,7 @@ def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan:
         buf = x.new_empty((rows * m, c_in))  # one scratch buffer per thread
         for s in items:
             e = min(n_out, s + rows)
-            cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
+            cols = _gather(source, index(s, e), buf[: (e - s) * m])
             if out.dtype == x.dtype:
                 out[s:e].addmm_(cols.view(e - s, m * c_in), w)
             else:

@@ -10,7 +10,10 @@ Coordinates are linearised into integer keys over the bounding box of both sets 
 when the box allows). Neighbours are found in one vectorised lookup, either in a dense
 volume (when the box is small) or by ``torch.sort`` + ``torch.searchsorted``; a
 submanifold map (``A is B``, odd kernel) searches only half the offsets, since offset
-``k`` and its mirror ``K - 1 - k`` hold the same pairs, swapped.
+``k`` and its mirror ``K - 1 - k`` hold the same pairs, swapped. A dense lookup is kept
+(:class:`DenseLookup`) until the map's table is first needed: a forward that gathers
+every offset (the input layer) reads its neighbours' features straight from a volume and
+never builds it.
 """
 
 from __future__ import annotations
@@ -109,6 +112,35 @@ def _box(xyz: Tensor) -> tuple[Tensor, Tensor]:
     return lo, hi
 
 
+@dataclass(frozen=True)
+class DenseLookup:
+    """A kernel map's neighbour lookup in a dense volume, kept until the table is needed.
+
+    ``a_keys`` / ``b_keys`` are the voxels' cells in a volume of ``volume`` cells that
+    holds every ``b + offset``; ``deltas`` the cell step of each offset. A convolution
+    that gathers every offset's neighbours can read them straight from a volume of
+    features (:meth:`feature_volume`, :meth:`queries`) and skip the table.
+    """
+
+    a_keys: Tensor
+    b_keys: Tensor
+    deltas: Tensor
+    volume: int
+
+    def table(self) -> Tensor:
+        """The (n_b, K) neighbour table (see :class:`KernelMap`)."""
+        return _neighbour_table(self.a_keys, self.b_keys, self.deltas, self.volume, self.volume)
+
+    def feature_volume(self, x: Tensor) -> Tensor:
+        """(volume, C) features: row ``a_keys[a]`` holds ``x[a]``, every other row zeros."""
+        grid = x.new_zeros((self.volume, x.shape[1]))
+        return grid.index_copy_(0, self.a_keys.long(), x)
+
+    def queries(self, start: int, stop: int) -> Tensor:
+        """Cells of the neighbours of ``b`` in ``start:stop``, offset-minor (flat)."""
+        return (self.b_keys[start:stop].unsqueeze(1) + self.deltas.unsqueeze(0)).view(-1)
+
+
 class KernelMap:
     """Neighbours per kernel offset: ``coord_A[a] = coord_B[b] + offsets[k] * unit``.
 
@@ -126,20 +158,32 @@ class KernelMap:
         self,
         n_a: int,
         n_b: int,
-        table_b: Tensor,
+        table_b: Tensor | None,
         identity_offset: int | None = None,
         symmetric: bool = False,
+        *,
+        lookup: DenseLookup | None = None,
     ) -> None:
-        if table_b.dim() != 2 or table_b.shape[0] != n_b:
-            raise SparseTensorError(
-                f"neighbour table must be ({n_b}, K), got {tuple(table_b.shape)}"
-            )
+        if (table_b is None) == (lookup is None):
+            raise SparseTensorError("a kernel map takes its neighbour table or a lookup")
+        if table_b is not None:
+            if table_b.dim() != 2 or table_b.shape[0] != n_b:
+                raise SparseTensorError(
+                    f"neighbour table must be ({n_b}, K), got {tuple(table_b.shape)}"
+                )
+            self.kernel_volume = int(table_b.shape[1])
+            self._device = table_b.device
+        else:
+            assert lookup is not None
+            self.kernel_volume = int(lookup.deltas.numel())
+            self._device = lookup.b_keys.device
         self.n_a = n_a
         self.n_b = n_b
-        self.kernel_volume = int(table_b.shape[1])
         self.identity_offset = identity_offset
         self.symmetric = symmetric
-        self._tables: dict[str, Tensor] = {"b": table_b}
+        #: The dense lookup that builds ``table("b")`` on first use (None once built).
+        self.lookup = lookup
+        self._tables: dict[str, Tensor] = {} if table_b is None else {"b": table_b}
         self._pairs: dict[int, tuple[Tensor, Tensor]] = {}
         self._blocks: dict[tuple[str, int], list[list[int]] | None] = {}
         self._columns: dict[tuple[str, tuple[int, ...]], Tensor] = {}
@@ -150,20 +194,20 @@ class KernelMap:
 
     @property
     def device(self) -> torch.device:
-        return self._tables["b"].device
+        return self._device
 
     @property
     def num_pairs(self) -> int:
         """Total number of (input, output) pairs, the identity offset included."""
         if self._num_pairs is None:
-            self._num_pairs = int(torch.count_nonzero(self._tables["b"] != self.n_a))
+            self._num_pairs = int(torch.count_nonzero(self.table("b") != self.n_a))
         return self._num_pairs
 
     @property
     def counts(self) -> list[int]:
         """Number of pairs of every offset."""
         if self._counts is None:
-            table = self._tables["b"]
+            table = self.table("b")
             if self.n_b == 0:
                 self._counts = [0] * self.kernel_volume
             else:
@@ -194,7 +238,7 @@ class KernelMap:
 
     def _derive_pairs(self) -> None:
         """Split the table into per-offset index pairs (one pass over all offsets)."""
-        table = self._tables["b"]
+        table = self.table("b")
         kv = self.kernel_volume
         hit = (table != self.n_a).t().nonzero()  # (P, 2) = (offset, b), offset-major
         k_idx, b_idx = hit[:, 0], hit[:, 1]
@@ -273,7 +317,12 @@ class KernelMap:
         if side not in ("a", "b"):
             raise SparseTensorError(f"table side must be 'a' or 'b', got {side!r}")
         if side not in self._tables:
-            self._tables["a"] = self._reverse_table()
+            if side == "b":
+                assert self.lookup is not None
+                self._tables["b"] = self.lookup.table()
+                self.lookup = None
+            else:
+                self._tables["a"] = self._reverse_table()
         return self._tables[side]
 
     def columns(self, side: str, offsets: tuple[int, ...]) -> Tensor:
@@ -289,7 +338,7 @@ class KernelMap:
         return self._columns[key]
 
     def _reverse_table(self) -> Tensor:
-        table_b = self._tables["b"]
+        table_b = self.table("b")
         if self.symmetric:
             return table_b.flip(1).contiguous()
         kv = self.kernel_volume
@@ -394,11 +443,14 @@ def build_kernel_map(
     b_keys = a_keys if same else packer.keys(b_batch, b_xyz).to(key_dtype)
     deltas = packer.deltas(offsets).to(key_dtype)
     dense = packer.volume <= dense_limit and packer.volume <= DENSE_RATIO * (n_a + n_b * kv)
-    if same and not dense and kv > 1:
+    if dense:
+        lookup = DenseLookup(a_keys, b_keys, deltas, packer.volume)
+        return KernelMap(n_a, n_b, None, centre, same, lookup=lookup)
+    if same and kv > 1:
         half = _neighbour_table(a_keys, a_keys, deltas[:centre], packer.volume, 0)
         table = _mirror_fill(half, n_a, kv)
     else:
-        table = _neighbour_table(a_keys, b_keys, deltas, packer.volume, dense_limit)
+        table = _neighbour_table(a_keys, b_keys, deltas, packer.volume, 0)
     return KernelMap(n_a, n_b, table, centre, same)
 
 
