@@ -2,9 +2,10 @@
 
 Everything is measured in one run, on vineyard-like voxel sets (undulating ground plus
 canopy walls every 2.5 m, quantised at 0.6, 0.3 and 0.15 m and cropped to the N voxels
-nearest the sensor): kernel-map build, forward (inference, no autograd) and forward +
-backward (input and weight gradients; weight only for the 1-channel input layer, whose
-features are constant ones) of single submanifold layers. The implementations are timed
+nearest the sensor): kernel-map build (its neighbour table included), forward
+(inference, no autograd) and forward + backward (input and weight gradients; weight only
+for the 1-channel input layer, whose features are constant ones) of single submanifold
+layers. The implementations are timed
 round-robin within every round, so they see the same machine load, and medians over the
 rounds are reported. Ours runs at 1 and 2 threads; spconv is correct only at 1 thread
 (its CPU scatter races with more, so its 2-thread figures are marked with the error
@@ -170,8 +171,8 @@ def ours_impl(coords: Tensor, layer: tuple[int, int, int], weight: Tensor, threa
         conv.weight.copy_(weight)
     feats = torch.randn(coords.shape[0], c_in, generator=torch.Generator().manual_seed(1))
 
-    def build() -> None:
-        SparseTensor(coords, feats).manager.kernel_map(1, 1, k)
+    def build() -> None:  # the map with its neighbour table, as spconv builds its indices
+        SparseTensor(coords, feats).manager.kernel_map(1, 1, k).table("b")
 
     x = SparseTensor(coords, feats)
     x.manager.kernel_map(1, 1, k)
