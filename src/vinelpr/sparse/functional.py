@@ -53,7 +53,7 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
-from vinelpr.sparse.workers import product_workers, run_split
+from vinelpr.sparse.workers import product_workers, run_split, sharing
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
 #: with more threads the blocks grow, so each parallel operation has enough work).
@@ -282,7 +282,7 @@ def _pairs_forward(
         return
     rows = _pair_rows(c_in, x)
     # with product workers on, at least two blocks of outputs: one per worker
-    halves = 2 if product_workers() == 2 and torch.get_num_threads() == 1 else 1
+    halves = 2 if sharing() else 1
     groups, longest = _pair_slices(sides, offsets, sides.out_side, rows, halves)
 
     def blocks(items: Sequence[int]) -> None:
@@ -297,7 +297,7 @@ def _pairs_forward(
 
     # groups of distinct blocks write distinct output rows (one group when unordered) and
     # each row adds its offsets in the serial order: no race, nothing depends on timing
-    pairs = sum(sl[1].numel() for group in groups for sl in group)
+    pairs = sum(sides.kmap.counts[k] for k in offsets)
     run_split(blocks, range(len(groups)), pairs * c_in * c_out)
 
 

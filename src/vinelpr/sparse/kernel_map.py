@@ -129,7 +129,7 @@ class DenseLookup:
 
     def table(self) -> Tensor:
         """The (n_b, K) neighbour table (see :class:`KernelMap`)."""
-        return _neighbour_table(self.a_keys, self.b_keys, self.deltas, self.volume, self.volume)
+        return _neighbour_table(self.a_keys, self.b_keys, self.deltas, self.volume, dense=True)
 
     def feature_volume(self, x: Tensor) -> Tensor:
         """(volume, C) features: row ``a_keys[a]`` holds ``x[a]``, every other row zeros."""
@@ -356,13 +356,13 @@ def _index_dtype(n: int, kv: int) -> torch.dtype:
 
 
 def _neighbour_table(
-    a_keys: Tensor, b_keys: Tensor, deltas: Tensor, volume: int, dense_limit: int
+    a_keys: Tensor, b_keys: Tensor, deltas: Tensor, volume: int, dense: bool
 ) -> Tensor:
-    """(n_b, D) table: the row of ``a_keys`` equal to ``b_key + delta``, or n_a."""
+    """(n_b, D) table: the row of ``a_keys`` equal to ``b_key + delta``, or n_a; looked up
+    in a dense volume of ``volume`` cells or, without ``dense``, by sort + searchsorted."""
     n_a, n_b, n_d = a_keys.numel(), b_keys.numel(), deltas.numel()
     device = a_keys.device
     dtype = _index_dtype(max(n_a, n_b), n_d)
-    dense = volume <= dense_limit and volume <= DENSE_RATIO * (n_a + n_b * n_d)
     if dense:
         grid = torch.full((volume,), n_a, dtype=dtype, device=device)
         grid.index_copy_(0, a_keys.long(), torch.arange(n_a, dtype=dtype, device=device))
@@ -447,10 +447,10 @@ def build_kernel_map(
         lookup = DenseLookup(a_keys, b_keys, deltas, packer.volume)
         return KernelMap(n_a, n_b, None, centre, same, lookup=lookup)
     if same and kv > 1:
-        half = _neighbour_table(a_keys, a_keys, deltas[:centre], packer.volume, 0)
+        half = _neighbour_table(a_keys, a_keys, deltas[:centre], packer.volume, dense=False)
         table = _mirror_fill(half, n_a, kv)
     else:
-        table = _neighbour_table(a_keys, b_keys, deltas, packer.volume, 0)
+        table = _neighbour_table(a_keys, b_keys, deltas, packer.volume, dense=False)
     return KernelMap(n_a, n_b, table, centre, same)
 
 

@@ -24,7 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
-__all__ = ["product_workers", "run_split", "set_product_workers"]
+__all__ = ["product_workers", "run_split", "set_product_workers", "sharing"]
 
 #: Fewest multiply-adds a split must carry (below, handing work to a thread costs more).
 MIN_SPLIT_WORK = 4_000_000
@@ -66,6 +66,12 @@ def _one_thread() -> None:
 def product_workers() -> int:
     """Threads the per-offset products use (1: the calling thread only)."""
     return _State.workers
+
+
+def sharing() -> bool:
+    """Whether :func:`run_split` shares work with the helper now: product workers on and
+    torch on one intra-op thread (it then needs only two items and enough work)."""
+    return _State.workers >= 2 and _State.pool is not None and torch.get_num_threads() == 1
 
 
 class _Claims:
@@ -112,13 +118,7 @@ def run_split(run: Callable[[Sequence[int]], None], items: Sequence[int], work: 
     is large enough: whichever thread is free runs the next item, so a helper that the
     scheduler holds back (a busy CPU) costs no waiting; the caller then runs its share.
     Each item must write its own rows: results do not depend on which thread ran it."""
-    if (
-        _State.workers < 2
-        or _State.pool is None
-        or len(items) < 2
-        or work < MIN_SPLIT_WORK
-        or torch.get_num_threads() != 1
-    ):
+    if not sharing() or len(items) < 2 or work < MIN_SPLIT_WORK:
         run(items)
         return
     claims = _Claims(len(items))

@@ -100,7 +100,7 @@ def shutdown_distributed(context: DistContext, wait_for_peers: bool = True) -> N
     """
     if context.owns_group and dist.is_initialized():
         if wait_for_peers:
-            dist.barrier()
+            context.barrier()
         dist.destroy_process_group()
 
 
