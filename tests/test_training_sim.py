@@ -33,10 +33,13 @@ def tiny_vineyard(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_training_on_the_tiny_preset_beats_untrained_and_random(
     tiny_vineyard: Path, tmp_path: Path
 ) -> None:
-    """Seed 0, 8 epochs of batch 32 at lr 3e-3, 134 training scans, 75 held-out scans in
-    one 8 m zone (3 sequences). Measured validation Recall@1: 38.7 untrained; 46.7, 45.3,
-    60.0, 68.0, 60.0, 53.3, 58.7, 56.0 after epochs 1-8; a random ranking scores 37.5.
-    (Seeds 1 and 2 go from 57.3 to 70.7 and from 48.0 to 69.3: the margins below hold.)"""
+    """Seed 0, 8 epochs of batch 32 at lr 3e-3, 156 training scans, 52 held-out scans in
+    two 8 m zones (3 sequences, 50 queries with a true match within 2 m: on a 4-row site
+    with rows 2.5 m apart a 5 m radius would count the next row's scans as matches and a
+    random ranking would score 70%). Measured validation Recall@1: 6.0 untrained; 28.0,
+    30.0, 38.0, 30.0, 34.0, 32.0, 34.0, 32.0 after epochs 1-8; a random ranking scores
+    9.5. (Seeds 1 and 2 go from 14.0 to 30.0 and from 22.0 to 28.0: above random by 20
+    and 18, above their untrained networks by 16 and only 6.)"""
     overrides = [
         "run.name=tiny",
         f"run.runs_dir={tmp_path}",
@@ -52,8 +55,10 @@ def test_training_on_the_tiny_preset_beats_untrained_and_random(
         "train.milestones=[100]",
         f"train.cache_dir={tmp_path / 'cache'}",
         "train.progress=false",
-        "validation.zones=1",
+        "validation.zones=2",
         "validation.zone_radius=8",
+        "validation.max_share=0.25",
+        "validation.radius=2",
     ]
     config = load_config(None, overrides, schema=TrainingRunConfig)
     run_dir = run_training(config, echo=lambda _: None)
@@ -70,10 +75,10 @@ def test_training_on_the_tiny_preset_beats_untrained_and_random(
     shares = []
     for q in range(len(held_out)):
         d = np.hypot(*(xy[keys != keys[q]] - xy[q]).T)
-        if (d <= 5.0).any():
-            shares.append((d <= 5.0).mean())
+        if (d <= 2.0).any():
+            shares.append((d <= 2.0).mean())
     random_ranking = 100.0 * float(np.mean(shares))
 
-    assert random_ranking == pytest.approx(37.5, abs=0.5)
+    assert random_ranking == pytest.approx(9.5, abs=0.5)
     assert best >= untrained + 10.0, (untrained, best)
-    assert best >= random_ranking + 20.0, (random_ranking, best)
+    assert best >= random_ranking + 15.0, (random_ranking, best)
