@@ -31,7 +31,7 @@ import os
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +53,7 @@ from vinelpr.sparse import (
     kernel_offsets,
     sparse_quantize,
 )
+from vinelpr.sparse.workers import run_split, set_product_workers
 
 SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
 LAYERS = [(32, 32, 3), (32, 128, 3), (128, 32, 3), (1, 32, 5)]
@@ -118,6 +119,20 @@ class Impl:
     threads: int
     phases: dict[str, Callable[[], object]]
     note: str = ""
+    workers: int = 1  # product workers (vinelpr.sparse.workers); they share at 1 thread
+
+
+#: Untimed pause after 2-thread work before a 1-thread measurement, in which the OpenMP
+#: threads of the 2-thread team stop spinning on the core that a product worker needs.
+SETTLE_S = 0.02
+
+
+def configure(threads: int, workers: int = 1) -> None:
+    """Torch intra-op threads and product workers for the next measurement."""
+    if threads < torch.get_num_threads():
+        time.sleep(SETTLE_S)
+    torch.set_num_threads(threads)
+    set_product_workers(workers)
 
 
 PHASES = ("map", "fwd", "fwdbwd")
@@ -136,13 +151,13 @@ def interleaved(
     for phase in phases:
         runners = [i for i in impls if phase in i.phases]
         for impl in runners:  # warm-up
-            torch.set_num_threads(impl.threads)
+            configure(impl.threads, impl.workers)
             impl.phases[phase]()
         samples: dict[str, list[float]] = {i.name: [] for i in runners}
         for r in range(repeats):
             order = runners[r % len(runners) :] + runners[: r % len(runners)]
             for impl in order:
-                torch.set_num_threads(impl.threads)
+                configure(impl.threads, impl.workers)
                 t0 = time.perf_counter()
                 impl.phases[phase]()
                 samples[impl.name].append(time.perf_counter() - t0)
@@ -469,30 +484,59 @@ def products_ms(products: list[Product], repeats: int, device: str = "cpu") -> f
     return median_ms(products_runner(products, device), repeats, device)
 
 
-Design = tuple[ConvProducts, list[Product], float]  # a convolution, its faster design, ms
+@dataclass
+class Design:
+    """A convolution's fastest bare products: which design, how run, and their ms."""
+
+    conv: ConvProducts
+    products: list[Product]
+    shared: bool  # over two single-threaded product workers (else at 2 torch threads)
+    ms: float
 
 
-def faster_designs(
-    convs: list[ConvProducts], threads: int, repeats: int, device: str = "cpu"
-) -> list[Design]:
-    """Each convolution's faster design (per offset or all offsets gathered) with its
-    forward time in ms; their times sum to the forward's bare-products floor."""
-    torch.set_num_threads(threads)
+def faster_designs(convs: list[ConvProducts], repeats: int, device: str = "cpu") -> list[Design]:
+    """Each convolution's fastest design (per offset or all offsets gathered) with its
+    forward time in ms; their times sum to the forward's bare-products floor. On the CPU
+    each design is timed both at 2 torch threads and shared by two single-threaded
+    product workers (one split per convolution, as a layer of the network waits for its
+    products before the next starts), and the faster counts: 2-thread products of a few
+    dozen rows run far below twice their 1-thread rate."""
     designs = []
     for conv in convs:
-        timed = [(products_ms(p, repeats, device), p) for p in (conv.per_offset, conv.gathered)]
-        ms, design = min(timed, key=lambda item: item[0])
-        designs.append((conv, design, ms))
+        timed = []
+        for products in (conv.per_offset, conv.gathered):
+            configure(2)
+            timed.append(Design(conv, products, False, products_ms(products, repeats, device)))
+            if device == "cpu":
+                configure(1, 2)
+                ms = median_ms(products_runner(products, device, shared=True), repeats, device)
+                timed.append(Design(conv, products, True, ms))
+        designs.append(min(timed, key=lambda d: d.ms))
+    configure(2)
     return designs
 
 
-def products_runner(products: list[Product], device: str = "cpu") -> Callable[[], None]:
-    """A callable that runs the bare products one after another.
+def _halved(products: list[Product]) -> list[Product]:
+    """One product as two row halves (items for two workers); several stay as they are."""
+    if len(products) != 1 or products[0][0] < 2:
+        return products
+    m, k, n = products[0]
+    return [(m // 2, k, n), (m - m // 2, k, n)]
+
+
+def products_runner(
+    products: list[Product], device: str = "cpu", shared: bool = False
+) -> Callable[[], None]:
+    """A callable that runs the bare products one after another, or, with ``shared``,
+    hands them out (a single product as two row halves) to the product workers in one
+    split, as the engine does (needs 1 torch thread and 2 product workers).
 
     Every product has its own right-hand side (as the weights of distinct offsets and
     layers), while the left-hand sides share one scratch buffer, as freshly gathered rows
     would be in the caches: a lower bound for the products of a real convolution.
     """
+    if shared:
+        products = _halved(products)
     gen = torch.Generator().manual_seed(0)
     lhs = torch.randn(max(m * k for m, k, _ in products), generator=gen).to(device)
     out = torch.empty(max(m * n for m, _, n in products), device=device)
@@ -505,59 +549,103 @@ def products_runner(products: list[Product], device: str = "cpu") -> Callable[[]
         for m, k, n in products
     ]
 
-    def run() -> None:
-        for a, b, dst in operands:
+    work = sum(m * k * n for m, k, n in products)
+
+    def multiply(items: Sequence[int]) -> None:
+        for i in items:
+            a, b, dst = operands[i]
             torch.mm(a, b, out=dst)
+
+    def run() -> None:
+        if shared:
+            run_split(multiply, range(len(operands)), work)
+        else:
+            multiply(range(len(operands)))
         synchronize(device)
 
     return run
 
 
-def floor_products(designs: list[Design], backward: bool) -> list[Product]:
-    """The products of the floor: each convolution in its faster design, plus, with
-    ``backward``, the input-gradient and weight-gradient product of each of them (no input
-    gradient for the layer reading the network input)."""
-    products: list[Product] = []
-    for conv, design, _ in designs:
-        products += design
-        if backward:
-            if not conv.first:
-                products += [(m, n, k) for m, k, n in design]  # dL/dx = dL/dy W^T
-            products += [(k, m, n) for m, k, n in design]  # dL/dW = x^T dL/dy
+def floor_products(design: Design, backward: bool) -> list[Product]:
+    """The products of one convolution's part of the floor: its faster design, plus, with
+    ``backward``, the input-gradient and weight-gradient products (no input gradient for
+    the layer reading the network input)."""
+    conv, products = design.conv, list(design.products)
+    if backward:
+        if not conv.first:
+            products += [(m, n, k) for m, k, n in design.products]  # dL/dx = dL/dy W^T
+        products += [(k, m, n) for m, k, n in design.products]  # dL/dW = x^T dL/dy
     return products
 
 
+def floor_runner(designs: list[Design], backward: bool, device: str = "cpu") -> Callable[[], None]:
+    """The floor of a forward (or forward+backward): the products of every convolution in
+    its faster design and way; the shared ones first (one split per convolution), then
+    the 2-thread ones, so that the threads change once (in the other order the spinning
+    OpenMP threads slow the shared products down)."""
+    two = products_runner(
+        [p for d in designs if not d.shared for p in floor_products(d, backward)], device
+    )
+    shared = [
+        products_runner(floor_products(d, backward), device, shared=True)
+        for d in designs
+        if d.shared
+    ]
+
+    def run() -> None:
+        torch.set_num_threads(1)
+        set_product_workers(2)
+        for products in shared:
+            products()
+        torch.set_num_threads(2)
+        two()
+
+    return run
+
+
 def network_against_floor(
-    net: Impl, designs: list[Design], repeats: int, device: str = "cpu"
-) -> dict[str, tuple[float, float, list[float]]]:
-    """Per phase (fwd, fwdbwd): median network ms, median floor ms and the per-round
-    ratios, the network and its floor timed back to back (alternating order) in every
-    round so that both see the same machine load."""
-    torch.set_num_threads(net.threads)
+    nets: list[Impl], designs: list[Design], repeats: int, device: str = "cpu"
+) -> dict[str, dict[str, tuple[float, float, list[float]]]]:
+    """Per phase (fwd, fwdbwd) and network configuration: median network ms, median floor
+    ms and the per-round ratios; every configuration and the floor are timed back to back
+    (rotating order) in every round so that they see the same machine load."""
     floors = {
-        "fwd": products_runner(floor_products(designs, backward=False), device),
-        "fwdbwd": products_runner(floor_products(designs, backward=True), device),
+        "fwd": floor_runner(designs, backward=False, device=device),
+        "fwdbwd": floor_runner(designs, backward=True, device=device),
     }
-    out = {}
+    out: dict[str, dict[str, tuple[float, float, list[float]]]] = {}
     for phase, floor in floors.items():
-        run = net.phases[phase]
-        run(), floor()  # warm-up
-        times: dict[str, list[float]] = {"net": [], "floor": []}
+        nets_now = [net for net in nets if phase in net.phases]
+        calls = [("floor", 2, 1, floor)] + [
+            (net.name, net.threads, net.workers, net.phases[phase]) for net in nets_now
+        ]
+        times: dict[str, list[float]] = {name: [] for name, *_ in calls}
+        for _, threads, workers, call in calls:  # warm-up
+            configure(threads, workers)
+            call()
         for r in range(repeats):
-            order = [("net", run), ("floor", floor)]
-            for name, call in order if r % 2 == 0 else order[::-1]:
+            for name, threads, workers, call in calls[r % len(calls) :] + calls[: r % len(calls)]:
+                configure(threads, workers)  # the floor sets its own as it goes (untimed)
                 t0 = time.perf_counter()
                 call()
                 times[name].append(1e3 * (time.perf_counter() - t0))
-        ratios = [a / b for a, b in zip(times["net"], times["floor"], strict=True)]
-        out[phase] = (statistics.median(times["net"]), statistics.median(times["floor"]), ratios)
+        floor_ms = statistics.median(times["floor"])
+        out[phase] = {
+            net.name: (
+                statistics.median(times[net.name]),
+                floor_ms,
+                [a / b for a, b in zip(times[net.name], times["floor"], strict=True)],
+            )
+            for net in nets_now
+        }
+    configure(2)
     return out
 
 
 def dense_matmul_rate(threads: int, repeats: int, device: str = "cpu") -> float:
     """GFLOP/s of this machine's dense float32 matrix product at ``threads`` (the best of
     a few well-shaped sizes, medians over ``repeats``): an upper bound for any product."""
-    torch.set_num_threads(threads)
+    configure(threads)
     best = 0.0
     gen = torch.Generator().manual_seed(0)
     for m, k, n in ((4096, 512, 512), (2048, 1024, 1024), (2058, 864, 128)):
@@ -570,7 +658,8 @@ def dense_matmul_rate(threads: int, repeats: int, device: str = "cpu") -> float:
 
 
 def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
-    """The network's forward and forward+backward at 1 and 2 threads (CPU), or on
+    """The network's forward and forward+backward at 1 and 2 threads and its forward at
+    1 thread with 2 product workers (the library's one-scan inference default; CPU), or on
     ``device`` (CUDA: one entry, synchronised)."""
     torch.manual_seed(0)
     net = MinkUNeXtVineShape().to(device)
@@ -592,10 +681,22 @@ def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
     phases = {"fwd": forward, "fwdbwd": forward_backward}
     if device != "cpu":
         return [Impl(f"ours-{device}", 2, phases)]
-    return [Impl(f"ours-{t}t", t, phases) for t in (1, 2)]
+    # the product workers share forwards only (training runs torch's threads)
+    return [Impl(f"ours-{t}t", t, phases) for t in (1, 2)] + [
+        Impl("ours-1t+2w", 1, {"fwd": forward}, workers=2)
+    ]
 
 
 # --------------------------------------------------------------------------- main
+
+
+def describe(impl: Impl, device: str = "cpu") -> str:
+    """How a network configuration runs, in words."""
+    if device != "cpu":
+        return device
+    if impl.workers > 1:
+        return f"{impl.threads} thread + {impl.workers} product workers"
+    return f"{impl.threads} thread(s)"
 
 
 def _row(n: int, layer: tuple[int, int, int], impl: Impl, t: dict[str, float]) -> str:
@@ -716,9 +817,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     for impl in impls:
         t = net[impl.name]
-        where = f"{impl.threads} thread(s)" if args.device == "cpu" else args.device
-        print(f"  {where}: forward {t['fwd']:6.1f} ms, "
-              f"forward+backward {t['fwdbwd']:6.1f} ms")  # fmt: skip
+        both = f", forward+backward {t['fwdbwd']:6.1f} ms" if "fwdbwd" in t else ""
+        print(f"  {describe(impl, args.device)}: forward {t['fwd']:6.1f} ms{both}")
     torch.manual_seed(0)
     convs = network_products(MinkUNeXtVineShape().to(args.device), net_coords.to(args.device))
     macs_fwd = sum(c.multiply_adds for c in convs)
@@ -728,36 +828,47 @@ def main(argv: list[str] | None = None) -> int:
     gf_fwd, gf_fb = 2e-9 * macs_fwd, 2e-9 * (macs_fwd + macs_bwd)
     on = "at 2 threads" if args.device == "cpu" else f"on {args.device}"
     rate = dense_matmul_rate(2, repeats, args.device)
-    designs = faster_designs(convs, 2, repeats, args.device)
-    floor = sum(ms for _, _, ms in designs)
+    designs = faster_designs(convs, repeats, args.device)
+    floor = sum(d.ms for d in designs)
+    shared = sum(d.ms for d in designs if d.shared)
+    ways = (
+        f" (the faster per layer of 2 torch threads and two single-threaded product workers; "
+        f"{sum(d.shared for d in designs)} of {len(designs)} layers, {shared:.1f} ms, shared)"
+        if args.device == "cpu"
+        else ""
+    )
     print(
         f"  work (exact pairs): {gf_fwd:.2f} GFLOP of convolution products per forward, "
         f"{gf_fb:.2f} per forward+backward. At this machine's dense matmul rate, measured "
         f"now ({rate:.0f} GFLOP/s {on}), they would take {1e3 * gf_fwd / rate:.1f} ms "
         f"and {1e3 * gf_fb / rate:.1f} ms. The forward's bare products in their real shapes "
         f"(per offset or all offsets gathered, whichever is faster per layer; no gather, no "
-        f"scatter) take {floor:.1f} ms {on}."
+        f"scatter) take {floor:.1f} ms{ways}."
     )
-    two = next(impl for impl in impls if impl.threads == 2)
-    against = network_against_floor(two, designs, repeats, args.device)
+    nets = [impl for impl in impls if impl.threads == 2 or impl.workers == 2]
+    against = network_against_floor(nets, designs, repeats, args.device)
     print(
         f"  the network against its bare-products floor, back to back in each of {repeats} "
-        f"rounds ({on}):"
+        f"rounds ({'on 2 cores' if args.device == 'cpu' else on}):"
     )
     for phase, label, goal, work in (
         ("fwd", "forward", 1.5, gf_fwd),
         ("fwdbwd", "forward+backward", 2.0, gf_fb),
     ):
-        net_ms, floor_ms, ratios = against[phase]
-        ratio = statistics.median(ratios)
-        print(
-            f"    {label:<16} network {net_ms:6.1f} ms, floor {floor_ms:6.1f} ms: "
-            f"{ratio:.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f}x); goal <= {goal:.1f}x "
-            f"-> {'met' if ratio <= goal else 'NOT met'}; sustained "
-            f"{1e3 * work / net_ms:.0f} of {rate:.0f} GFLOP/s dense"
-        )
+        for impl in nets:
+            if impl.name not in against[phase]:
+                continue
+            net_ms, floor_ms, ratios = against[phase][impl.name]
+            ratio = statistics.median(ratios)
+            print(
+                f"    {label:<16} {describe(impl, args.device):<29} network {net_ms:6.1f} ms, "
+                f"floor {floor_ms:6.1f} ms: {ratio:.2f}x (rounds {min(ratios):.2f}-"
+                f"{max(ratios):.2f}x); goal <= {goal:.1f}x -> "
+                f"{'met' if ratio <= goal else 'NOT met'}; sustained "
+                f"{1e3 * work / net_ms:.0f} of {rate:.0f} GFLOP/s dense"
+            )
     print(f"load average at the end: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
-    torch.set_num_threads(threads_before)
+    configure(threads_before)
     return 0
 
 
