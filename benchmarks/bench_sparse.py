@@ -15,9 +15,11 @@ network of MinkUNeXt-VINE's shape on a 10k-voxel cloud, kernel maps built inside
 call (first, as in the library's models), with its exact work (multiply-adds of its
 convolution products) and this machine's dense
 matrix-product rate measured in the same run: the time the products alone would need,
-and the network against the bare products of its convolutions (the floor), timed back to
-back in every round, with the ratio's median and spread over the rounds (goals: forward
-<= 1.5x, forward+backward <= 2x the floor).
+and the network against the bare products of its convolutions (the floor: per layer the
+faster design, per offset or gathered, run the faster way, at 2 torch threads or shared
+by two single-threaded product workers), timed back to back in every round, with the
+ratio's median and spread over the rounds (goals: forward <= 1.5x, forward+backward <= 2x
+the floor); the forward at 2 threads and at 1 thread with 2 product workers.
 
     python benchmarks/bench_sparse.py            # full table (several minutes)
     python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
