@@ -53,7 +53,7 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
-from vinelpr.sparse.workers import product_workers, run_split, split_threads
+from vinelpr.sparse.workers import product_workers, run_split, sharing
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
 #: with more threads the blocks grow, so each parallel operation has enough work).
@@ -84,19 +84,6 @@ def _parallelism(device: torch.device) -> int:
 def _block_rows(row_bytes: int, n: int, device: torch.device) -> int:
     rows = BLOCK_BYTES * _parallelism(device) // max(row_bytes, 1)
     return max(1, min(n, max(MIN_BLOCK_ROWS, rows)))
-
-
-def _shared_block_rows(rows: int, n: int, work: int) -> int:
-    """Rows per block of ``n`` rows cut into blocks of at most ``rows`` for
-    :func:`run_split`: when the product workers share them, an even number of blocks of
-    equal size (3 blocks over 2 threads take as long as 4, and a short last block leaves a
-    thread idle)."""
-    threads = split_threads(2, work)
-    if threads == 1:
-        return rows
-    blocks = -(-n // rows)
-    blocks += -blocks % threads
-    return max(1, -(-n // blocks))
 
 
 def _padded(x: Tensor) -> Tensor:
@@ -241,48 +228,22 @@ def _joined(sides: _Sides, offsets: list[int], channels: int, x: Tensor) -> bool
 
 
 def _pairs_forward_joined(
-    out: Tensor,
-    x: Tensor,
-    weight: Tensor,
-    sides: _Sides,
-    offsets: list[int],
-    fresh: bool,
-    centre: Tensor | None,
+    out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
 ) -> None:
-    """The products of ``offsets`` added into ``out`` (see :func:`_pairs_forward`): one
-    gather, a product per offset and one scatter (CPU ``index_add_`` adds colliding rows
-    one after another in index order: deterministic). When the product workers share
-    the products, every offset gathers its own rows (the gathers run on both threads and
-    the helper starts at once), and a fresh identity product's two row halves are items
-    of the same split."""
+    """One gather, a product per offset and one scatter (CPU ``index_add_`` adds
+    colliding rows one after another in index order: deterministic)."""
     _, c_in, c_out = weight.shape
     in_idx, out_idx, bounds = sides.joined(tuple(offsets))
     n = in_idx.numel()
-    n_out = out.shape[0]
-    identity = fresh and centre is not None
-    work = (n + (n_out if identity else 0)) * c_in * c_out
-    shared = split_threads(len(offsets) + 1, work) == 2
-    g = x.new_empty((n, c_in))
-    if not shared:
-        _gather(x, in_idx, g)
+    g = _gather(x, in_idx, x.new_empty((n, c_in)))
     y = x.new_empty((n, c_out))
-    halves = _halves(n_out) if identity and shared else []
-    if fresh and not halves:
-        _pairs_forward(out, x, weight, sides, [], fresh, centre)
 
     def products(items: Sequence[int]) -> None:
         for j in items:
-            if j < len(halves):
-                assert centre is not None
-                _product_into(out, x, centre, *halves[j])
-                continue
-            j -= len(halves)
             s, e = bounds[j], bounds[j + 1]
-            if shared:
-                _gather(x, in_idx[s:e], g[s:e])
             forward_mm(g[s:e], weight[offsets[j]], out=y[s:e])
 
-    run_split(products, range(len(halves) + len(offsets)), work)
+    run_split(products, range(len(offsets)), n * c_in * c_out)
     out.index_add_(0, out_idx, _accumulate(out, y))
 
 
@@ -313,34 +274,16 @@ def _pairs_backward_joined(
 
 
 def _pairs_forward(
-    out: Tensor,
-    x: Tensor,
-    weight: Tensor,
-    sides: _Sides,
-    offsets: list[int],
-    fresh: bool,
-    centre: Tensor | None = None,
+    out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
 ) -> None:
-    """Add the products of ``offsets`` into ``out``; with ``fresh`` (``out`` holds nothing
-    yet) it first holds the identity product with ``centre``, or zeros without it."""
     _, c_in, c_out = weight.shape
-    if not offsets:
-        if fresh and centre is not None:
-            _halved_product(out, x, centre)
-        elif fresh:
-            out.zero_()
-        return
     if _joined(sides, offsets, max(c_in, c_out), x):
-        _pairs_forward_joined(out, x, weight, sides, offsets, fresh, centre)
+        _pairs_forward_joined(out, x, weight, sides, offsets)
         return
-    if fresh:
-        _pairs_forward(out, x, weight, sides, [], fresh, centre)
-    pairs = sum(sides.kmap.counts[k] for k in offsets)
-    work = pairs * c_in * c_out
-    # with product workers on, an even number of blocks of outputs (at least one each)
-    threads = split_threads(2, work)
-    rows = _shared_block_rows(_pair_rows(c_in, x), sides.n_out, work)
-    groups, longest = _pair_slices(sides, offsets, sides.out_side, rows, threads)
+    rows = _pair_rows(c_in, x)
+    # with product workers on, at least two blocks of outputs: one per worker
+    halves = 2 if sharing() else 1
+    groups, longest = _pair_slices(sides, offsets, sides.out_side, rows, halves)
 
     def blocks(items: Sequence[int]) -> None:
         gbuf = x.new_empty((longest, c_in))  # scratch buffers per thread
@@ -354,7 +297,8 @@ def _pairs_forward(
 
     # groups of distinct blocks write distinct output rows (one group when unordered) and
     # each row adds its offsets in the serial order: no race, nothing depends on timing
-    run_split(blocks, range(len(groups)), work)
+    pairs = sum(sides.kmap.counts[k] for k in offsets)
+    run_split(blocks, range(len(groups)), pairs * c_in * c_out)
 
 
 def _pairs_backward(
@@ -424,66 +368,44 @@ def _neighbour_source(x: Tensor, sides: _Sides, plan: Plan) -> tuple[Tensor, Any
     return _padded(x), lambda s, e: table[s * m : e * m]
 
 
-def _gather_forward(
-    out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan: Plan, centre: Tensor | None
-) -> None:
-    """``out`` = the planned offsets' products, gathered block by block over the outputs,
-    plus the identity product with ``centre`` in the same blocks when given."""
+def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan: Plan) -> None:
     m = len(plan)
     _, c_in, c_out = weight.shape
     source, index = _neighbour_source(x, sides, plan)
     w = _weights(weight, plan).reshape(m * c_in, c_out)
     n_out = sides.n_out
-    work = n_out * m * c_in * c_out
     rows = _block_rows(m * c_in * x.element_size(), n_out, x.device)
-    rows = _shared_block_rows(rows, n_out, work)
     starts = range(0, n_out, rows)
 
     def blocks(items: Sequence[int]) -> None:
         buf = x.new_empty((rows * m, c_in))  # one scratch buffer per thread
         for s in items:
             e = min(n_out, s + rows)
-            cols = _gather(source, index(s, e), buf[: (e - s) * m]).view(e - s, m * c_in)
-            if centre is None:
-                _product_into(out, cols, w, 0, e - s, at=s)
-                continue
-            _product_into(out, x, centre, s, e)
+            cols = _gather(source, index(s, e), buf[: (e - s) * m])
             if out.dtype == x.dtype:
-                out[s:e].addmm_(cols, w)
+                out[s:e].addmm_(cols.view(e - s, m * c_in), w)
             else:
-                out[s:e].add_(forward_mm(cols, w))
+                out[s:e].add_(forward_mm(cols.view(e - s, m * c_in), w))
 
-    run_split(blocks, starts, work)
-
-
-def _halves(n: int) -> list[tuple[int, int]]:
-    """Row ranges of two halves of ``n`` rows (one range below 2 rows)."""
-    return [(0, n // 2), (n // 2, n)] if n >= 2 else [(0, n)]
-
-
-def _product_into(
-    out: Tensor, x: Tensor, weight: Tensor, s: int, e: int, at: int | None = None
-) -> None:
-    """``out[at:at + e - s] = x[s:e] @ weight`` (``at`` defaults to ``s``; the product in
-    ``x``'s dtype, written in ``out``'s)."""
-    dst = out[s:e] if at is None else out[at : at + e - s]
-    if out.dtype == x.dtype:
-        forward_mm(x[s:e], weight, out=dst)
-    else:
-        dst.copy_(forward_mm(x[s:e], weight))
+    run_split(blocks, starts, n_out * m * c_in * c_out)
 
 
 def _halved_product(out: Tensor, x: Tensor, weight: Tensor) -> None:
     """``out = x @ weight`` in two row halves over the product workers when they are on
     (the products in ``x``'s dtype, written in ``out``'s): the identity offset of a
     submanifold map, or every offset of a products-first forward."""
-    halves = _halves(x.shape[0])
+    n = x.shape[0]
+    halves = [(0, n // 2), (n // 2, n)] if n >= 2 else [(0, n)]
 
     def products(items: Sequence[int]) -> None:
         for j in items:
-            _product_into(out, x, weight, *halves[j])
+            s, e = halves[j]
+            if out.dtype == x.dtype:
+                forward_mm(x[s:e], weight, out=out[s:e])
+            else:
+                out[s:e].copy_(forward_mm(x[s:e], weight))
 
-    run_split(products, range(len(halves)), x.shape[0] * weight.shape[0] * weight.shape[1])
+    run_split(products, range(len(halves)), n * weight.shape[0] * weight.shape[1])
 
 
 def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> None:
@@ -499,9 +421,7 @@ def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> No
     table = sides.kmap.table(sides.out_side)
     steps = torch.arange(kv, device=x.device, dtype=torch.long)
     index = (table.long() * kv + steps).masked_fill_(table == n_in, n_in * kv)
-    work = n_out * kv * c_out
     rows = _block_rows(kv * c_out * x.element_size(), n_out, x.device)
-    rows = _shared_block_rows(rows, n_out, work)
     starts = range(0, n_out, rows)
 
     def gather_sums(items: Sequence[int]) -> None:
@@ -511,7 +431,7 @@ def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> No
             near = _gather(y, index[s:e].reshape(-1), buf[: (e - s) * kv])
             torch.sum(near.view(e - s, kv, c_out), dim=1, dtype=out.dtype, out=out[s:e])
 
-    run_split(gather_sums, starts, work)
+    run_split(gather_sums, starts, n_out * kv * c_out)
 
 
 def _gather_weight_grad_from_columns(
@@ -621,13 +541,17 @@ class SparseConv(Function):
             return result
         ident = kmap.identity_offset
         plan = _with_centre(sides, forward_plan)
-        centre = weight[ident] if ident is not None and ident not in plan else None
-        rest = _rest(sides, plan)
+        out = result
+        if ident is not None and ident not in plan:
+            _halved_product(out, x, weight[ident])
+        else:
+            out.zero_()
         if plan:
-            _gather_forward(result, x, weight, sides, plan, centre)
-        if rest or not plan:
-            _pairs_forward(result, x, weight, sides, rest, fresh=not plan, centre=centre)
-        return result
+            _gather_forward(out, x, weight, sides, plan)
+        rest = _rest(sides, plan)
+        if rest:
+            _pairs_forward(out, x, weight, sides, rest)
+        return out
 
     @staticmethod
     @once_differentiable
