@@ -476,16 +476,6 @@ def median_ms(run: Callable[[], object], repeats: int, device: str = "cpu") -> f
     return 1e3 * statistics.median(samples)
 
 
-def products_ms(products: list[Product], repeats: int, device: str = "cpu") -> float:
-    """Median ms of running the bare products one after another: no gather, no scatter.
-
-    Every product has its own right-hand side (as the weights of distinct offsets and
-    layers), while the left-hand sides share one scratch buffer, as freshly gathered rows
-    would be in the caches: a lower bound for the products of a real convolution.
-    """
-    return median_ms(products_runner(products, device), repeats, device)
-
-
 @dataclass
 class Design:
     """A convolution's fastest bare products: which design, how run, and their ms."""
@@ -507,12 +497,13 @@ def faster_designs(convs: list[ConvProducts], repeats: int, device: str = "cpu")
     for conv in convs:
         timed = []
         for products in (conv.per_offset, conv.gathered):
-            configure(2)
-            timed.append(Design(conv, products, False, products_ms(products, repeats, device)))
-            if device == "cpu":
-                configure(1, 2)
-                ms = median_ms(products_runner(products, device, shared=True), repeats, device)
-                timed.append(Design(conv, products, True, ms))
+            for shared in (False, True) if device == "cpu" else (False,):
+                if shared:
+                    configure(1, 2)
+                else:
+                    configure(2)
+                ms = median_ms(products_runner(products, device, shared), repeats, device)
+                timed.append(Design(conv, products, shared, ms))
         designs.append(min(timed, key=lambda d: d.ms))
     configure(2)
     return designs
@@ -594,12 +585,13 @@ def floor_runner(designs: list[Design], backward: bool, device: str = "cpu") -> 
         if d.shared
     ]
 
-    def run() -> None:
-        torch.set_num_threads(1)
-        set_product_workers(2)
-        for products in shared:
-            products()
-        torch.set_num_threads(2)
+    def run() -> None:  # threads set directly: configure's settle would be timed
+        if shared:
+            torch.set_num_threads(1)
+            set_product_workers(2)
+            for products in shared:
+                products()
+            torch.set_num_threads(2)
         two()
 
     return run

@@ -71,12 +71,13 @@ def test_training_on_the_tiny_preset_beats_untrained_and_random(
 
     held_out = prepare_data(config).validation
     xy = held_out.positions()
+    radius = config.validation.radius
     keys = np.array([f"{c}/{r}" for c, r in zip(held_out.campaign, held_out.run, strict=True)])
     shares = []
     for q in range(len(held_out)):
         d = np.hypot(*(xy[keys != keys[q]] - xy[q]).T)
-        if (d <= 2.0).any():
-            shares.append((d <= 2.0).mean())
+        if (d <= radius).any():
+            shares.append((d <= radius).mean())
     random_ranking = 100.0 * float(np.mean(shares))
 
     assert random_ranking == pytest.approx(9.5, abs=0.5)
