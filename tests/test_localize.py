@@ -299,23 +299,57 @@ def test_cli_on_a_ros_bag(setup: dict[str, Path], tmp_path: Path) -> None:
     assert (tmp_path / "bag_pr.png").is_file() and (tmp_path / "bag_trajectory.png").is_file()
 
 
-def test_loading_a_map_sets_one_thread_and_two_product_workers(setup: dict[str, Path]) -> None:
+def test_a_loaded_map_localises_on_one_thread_and_two_product_workers_and_restores_the_callers(
+    setup: dict[str, Path],
+) -> None:
     import os
 
-    import torch
+    from vinelpr.sparse.workers import product_workers, set_product_workers
 
+    loaded = load_run(setup["run"])
+    queries = load_scans(loaded.config, setup["data"]).where(run="run2")
+    cloud = read_cloud(queries.path[0])  # a fused scan
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        set_product_workers(1)
+        localizer = Localizer.load(setup["bundle"])
+        assert torch.get_num_threads() == 2 and product_workers() == 1  # loading changes nothing
+        seen = []
+        describe = localizer.describer.describe_inputs
+
+        def recording(inputs):
+            seen.append((torch.get_num_threads(), product_workers()))
+            return describe(inputs)
+
+        localizer.describer.describe_inputs = recording
+        localizer.localize(cloud=cloud)
+        # steady under load (bench_localize --load): one torch thread, two product workers
+        assert seen == [(1, min(2, os.cpu_count() or 1))]
+        assert torch.get_num_threads() == 2 and product_workers() == 1  # the caller's again
+        # None: the caller's settings, whatever they are
+        set_product_workers(2)
+        keeping = Localizer.load(setup["bundle"], threads=None, product_workers=None)
+        keeping.describer.describe_inputs = recording
+        keeping.localize(cloud=cloud)
+        assert seen[-1] == (2, 2)
+        assert torch.get_num_threads() == 2 and product_workers() == 2
+    finally:
+        torch.set_num_threads(before)
+        set_product_workers(1)
+
+
+def test_inference_threads_restore_the_settings_when_the_block_fails() -> None:
+    from vinelpr.localize.localizer import inference_threads
     from vinelpr.sparse.workers import product_workers, set_product_workers
 
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
-        Localizer.load(setup["bundle"])
-        # steady under load (bench_localize --load): one torch thread, two product workers
-        assert torch.get_num_threads() == 1
-        assert product_workers() == min(2, os.cpu_count() or 1)
-        torch.set_num_threads(2)
         set_product_workers(1)
-        Localizer.load(setup["bundle"], threads=None, product_workers=None)
+        with pytest.raises(RuntimeError, match="inside"), inference_threads(1, 2):
+            assert torch.get_num_threads() == 1
+            raise RuntimeError("inside")
         assert torch.get_num_threads() == 2 and product_workers() == 1
     finally:
         torch.set_num_threads(before)

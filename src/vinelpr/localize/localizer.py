@@ -24,7 +24,8 @@ from __future__ import annotations
 import math
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +42,7 @@ from vinelpr.models.precision import native_bfloat16, set_product_precision
 from vinelpr.preprocess.backbone import ModelInputConfig, preprocess_cloud
 from vinelpr.rerank.geometry import scan_context_of_cloud
 from vinelpr.retrieval import IndexConfig, build_index, rerank_search
+from vinelpr.sparse.workers import product_workers as current_product_workers
 from vinelpr.sparse.workers import set_product_workers
 from vinelpr.utils import set_num_threads
 
@@ -53,6 +55,7 @@ __all__ = [
     "Localizer",
     "Match",
     "Query",
+    "inference_threads",
     "set_inference_threads",
 ]
 
@@ -80,11 +83,28 @@ class Query:
 
 
 def set_inference_threads(threads: int | None, product_workers: int | None) -> None:
-    """Torch intra-op threads and sparse product workers (each None: left as they are;
-    product workers beyond the machine's cores are not used)."""
+    """Torch intra-op threads and sparse product workers for the calling thread from now
+    on (each None: left as they are; product workers beyond the machine's cores are not
+    used). A command-line run sets them once; a library uses :func:`inference_threads`."""
     set_num_threads(threads)
     if product_workers is not None:
         set_product_workers(max(1, min(int(product_workers), os.cpu_count() or 1, 2)))
+
+
+@contextmanager
+def inference_threads(threads: int | None, product_workers: int | None) -> Iterator[None]:
+    """:func:`set_inference_threads` for the duration of a ``with`` block; the torch
+    thread count and the product workers in force before it are restored after it."""
+    import torch
+
+    before = torch.get_num_threads(), current_product_workers()
+    set_inference_threads(threads, product_workers)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before[0]:
+            torch.set_num_threads(before[0])
+        set_product_workers(before[1])
 
 
 class LocalizeError(VinelprError):
@@ -143,6 +163,8 @@ class Localizer:
         threshold: float = DEFAULT_THRESHOLD,
         top_k: int = DEFAULT_TOP_K,
         index: IndexConfig | str | None = None,
+        threads: int | None = None,
+        product_workers: int | None = None,
     ) -> None:
         if len(database) == 0:
             raise LocalizeError("the map holds no scan")
@@ -166,6 +188,10 @@ class Localizer:
         self.distance_scale = float(distance_scale) if distance_scale > 0 else 1.0
         self.threshold = float(threshold)
         self.top_k = int(top_k)
+        #: Torch threads and sparse product workers during this localizer's calls (None:
+        #: the caller's), see :func:`inference_threads`.
+        self.threads = threads
+        self.product_workers = product_workers
         self.index = build_index(database.descriptors, index)
         self._positions = database.positions()
         self._search_k = min(
@@ -182,11 +208,14 @@ class Localizer:
         top_k: int = DEFAULT_TOP_K,
         index: IndexConfig | str | None = None,
         precision: str = "float32",
+        threads: int | None = None,
+        product_workers: int | None = None,
     ) -> Localizer:
         """A localizer of an in-memory bundle (its model with BatchNorm folded into the
         convolutions, :func:`~vinelpr.models.fold.fold_batchnorm`; ``precision``
         ``bfloat16`` runs the convolutions' products in bfloat16,
-        :mod:`vinelpr.models.precision`)."""
+        :mod:`vinelpr.models.precision`; ``threads`` and ``product_workers`` as in
+        :meth:`load`, None by default: the caller's settings)."""
         model, _ = fold_batchnorm(bundle.build_model(device))
         set_product_precision(model, precision)
         if precision == "bfloat16" and device == "cpu" and not native_bfloat16():
@@ -215,6 +244,8 @@ class Localizer:
             threshold=threshold,
             top_k=top_k,
             index=index,
+            threads=threads,
+            product_workers=product_workers,
         )
 
     @classmethod
@@ -230,12 +261,11 @@ class Localizer:
         product_workers: int | None = DEFAULT_PRODUCT_WORKERS,
         precision: str = "float32",
     ) -> Localizer:
-        """Load a ``.vlmap`` bundle (checked) and ready it for queries. ``threads`` sets
-        torch's intra-op threads for the process and ``product_workers`` the sparse
-        product workers (:data:`DEFAULT_THREADS`, :data:`DEFAULT_PRODUCT_WORKERS`, capped
-        at the cores; None keeps the current setting); ``precision`` as in
-        :meth:`from_bundle`."""
-        set_inference_threads(threads, product_workers)
+        """Load a ``.vlmap`` bundle (checked) and ready it for queries. ``threads`` (torch's
+        intra-op threads) and ``product_workers`` (the sparse product workers) apply while
+        the localizer works, and the caller's settings are restored after each call
+        (:data:`DEFAULT_THREADS`, :data:`DEFAULT_PRODUCT_WORKERS`, capped at the cores;
+        None: the caller's setting); ``precision`` as in :meth:`from_bundle`."""
         return cls.from_bundle(
             read_bundle(path),
             device,
@@ -243,6 +273,8 @@ class Localizer:
             top_k=top_k,
             index=index,
             precision=precision,
+            threads=threads,
+            product_workers=product_workers,
         )
 
     @property
@@ -303,6 +335,10 @@ class Localizer:
         preprocessing, and an equal share of the batch's forward, search and re-ranking."""
         if not queries:
             return []
+        with inference_threads(self.threads, self.product_workers):
+            return self._localize_many(queries)
+
+    def _localize_many(self, queries: Sequence[Query]) -> list[Match]:
         own: list[dict[str, float]] = []
         inputs = []
         matrices = []
