@@ -19,7 +19,10 @@ and the network against the bare products of its convolutions (the floor: per la
 faster design, per offset or gathered, run the faster way, at 2 torch threads or shared
 by two single-threaded product workers), timed back to back in every round, with the
 ratio's median and spread over the rounds (goals: forward <= 1.5x, forward+backward <= 2x
-the floor); the forward at 2 threads and at 1 thread with 2 product workers.
+the floor); the forward at 2 threads and at 1 thread with 2 product workers. Last, where
+the forward's time goes: its operators' time by class under the torch profiler (matrix
+products, gathers, scatters, feature-wise modules, the rest), the time outside operators,
+and the kernel maps timed apart.
 
     python benchmarks/bench_sparse.py            # full table (several minutes)
     python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
@@ -484,6 +487,7 @@ class Design:
     products: list[Product]
     shared: bool  # over two single-threaded product workers (else at 2 torch threads)
     ms: float
+    two_threads: list[Product] | None = None  # the products of the fastest at 2 threads
 
 
 def faster_designs(convs: list[ConvProducts], repeats: int, device: str = "cpu") -> list[Design]:
@@ -504,7 +508,9 @@ def faster_designs(convs: list[ConvProducts], repeats: int, device: str = "cpu")
                     configure(2)
                 ms = median_ms(products_runner(products, device, shared), repeats, device)
                 timed.append(Design(conv, products, shared, ms))
-        designs.append(min(timed, key=lambda d: d.ms))
+        best = min(timed, key=lambda d: d.ms)
+        best.two_threads = min((d for d in timed if not d.shared), key=lambda d: d.ms).products
+        designs.append(best)
     configure(2)
     return designs
 
@@ -636,6 +642,120 @@ def network_against_floor(
     return out
 
 
+#: Operator names of the forward's breakdown (:func:`forward_breakdown`), by what they do;
+#: every other operator counts as "other operators".
+OP_CLASSES = {
+    "products": ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm"),
+    "gathers": ("aten::index_select", "aten::index", "aten::gather", "aten::embedding_bag"),
+    "scatters": ("aten::index_add_", "aten::scatter_add_", "aten::index_copy_", "aten::scatter_"),
+    "feature-wise": (
+        "aten::gelu",
+        "aten::native_layer_norm",
+        "aten::native_batch_norm",
+        "aten::clamp_min",
+        "aten::relu",
+        "aten::pow",
+        "aten::cat",
+    ),
+}
+
+
+@dataclass
+class Breakdown:
+    """Where one CPU forward's time goes (ms per forward, see :func:`forward_breakdown`)."""
+
+    classes: dict[str, float]  # operators' self time by class, and the time outside them
+    largest_other: list[tuple[str, float]]  # the largest "other operators"
+    profiled_ms: float  # mean wall time of the profiled forwards
+    plain_ms: float  # median wall time of as many forwards without the profiler
+    maps_ms: float  # building the forward's kernel maps
+    floor_ms: float  # the forward's bare-products floor
+    two_threads_floor_ms: float  # the same with every layer at 2 torch threads
+
+
+def forward_breakdown(coords: Tensor, designs: list[Design], rounds: int) -> Breakdown:
+    """Where the CPU forward's time goes at 2 torch threads: the self time of its
+    operators by class (:data:`OP_CLASSES`, torch profiler; an operator's time is wall
+    time on the calling thread, its intra-op threads included) and the rest of the
+    profiled wall time (Python, the autograd functions' own code, dispatch, the
+    profiler's bookkeeping); the wall time of as many unprofiled forwards; building the
+    kernel maps, which the forwards find built; and the floor of ``designs`` (as run
+    against the network, and with every layer at 2 torch threads). All are timed one after
+    the other in every round, so that they see the same machine load."""
+    from torch.profiler import ProfilerActivity, profile
+
+    configure(2)
+    torch.manual_seed(0)
+    net = MinkUNeXtVineShape().eval()
+    ones = torch.ones(coords.shape[0], 1)
+    with torch.no_grad():
+        net(SparseTensor(coords, ones))  # records the map plan
+        plan = net.map_plan
+        assert plan is not None
+
+        def prepared() -> SparseTensor:
+            inputs = SparseTensor(coords, ones)
+            inputs.manager.build_maps(plan)
+            return inputs
+
+        def build() -> None:
+            SparseTensor(coords, ones).manager.build_maps(plan)
+
+        alongside = {
+            "floor": floor_runner(designs, backward=False),
+            "two": products_runner([p for d in designs for p in d.two_threads or d.products]),
+            "maps": build,
+        }
+        net(prepared())  # warm-up
+        for run in alongside.values():
+            run()
+        plain, profiled = [], []
+        apart: dict[str, list[float]] = {name: [] for name in alongside}
+        self_us: dict[str, float] = {}
+        for _ in range(rounds):
+            for name, run in alongside.items():
+                configure(2)
+                t0 = time.perf_counter()
+                run()
+                apart[name].append(time.perf_counter() - t0)
+            configure(2)
+            inputs = prepared()
+            t0 = time.perf_counter()
+            net(inputs)  # its build_maps finds every map built
+            plain.append(time.perf_counter() - t0)
+            inputs = prepared()
+            with profile(activities=[ProfilerActivity.CPU]) as prof:
+                t0 = time.perf_counter()
+                net(inputs)
+                profiled.append(time.perf_counter() - t0)
+            for event in prof.key_averages():
+                self_us[event.key] = self_us.get(event.key, 0.0) + event.self_cpu_time_total
+    classes = {name: 0.0 for name in OP_CLASSES}
+    classes["other operators"] = 0.0
+    other: list[tuple[str, float]] = []
+    for key, us in self_us.items():
+        if not key.startswith("aten::"):
+            continue  # an autograd function's own time: its Python, outside operators
+        ms = us / 1e3 / rounds  # per forward
+        name = next((c for c, ops in OP_CLASSES.items() if key in ops), "other operators")
+        classes[name] += ms
+        if name == "other operators":
+            other.append((key.removeprefix("aten::"), ms))
+    profiled_ms = 1e3 * statistics.mean(profiled)  # the operators' times are sums too
+    classes["outside operators"] = max(0.0, profiled_ms - sum(classes.values()))
+    configure(2)
+    ms = {name: 1e3 * statistics.median(times) for name, times in apart.items()}
+    return Breakdown(
+        classes,
+        sorted(other, key=lambda item: -item[1])[:3],
+        profiled_ms,
+        1e3 * statistics.median(plain),
+        ms["maps"],
+        ms["floor"],
+        ms["two"],
+    )
+
+
 def dense_matmul_rate(threads: int, repeats: int, device: str = "cpu") -> float:
     """GFLOP/s of this machine's dense float32 matrix product at ``threads`` (the best of
     a few well-shaped sizes, medians over ``repeats``): an upper bound for any product."""
@@ -682,6 +802,43 @@ def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
 
 
 # --------------------------------------------------------------------------- main
+
+
+def print_breakdown(coords: Tensor, designs: list[Design], rounds: int) -> None:
+    """Print :func:`forward_breakdown` against the bare-products floor (and the floor with
+    every layer at 2 torch threads, as this forward runs). The profiler slows the forward
+    down, so the shares of the profiled forward are carried over to the unprofiled one."""
+    found = forward_breakdown(coords, designs, rounds)
+    total = found.profiled_ms
+    floor_ms, two_threads_ms = found.floor_ms, found.two_threads_floor_ms
+    print(
+        f"  where the forward's time goes (2 threads, {rounds} forwards whose maps were built "
+        f"beforehand: {found.plain_ms:.1f} ms each; {total:.1f} ms under the torch profiler, "
+        "which times the operators; shares of that; the floors and maps timed in the same "
+        "rounds):"
+    )
+    products = found.classes["products"]
+    notes = {
+        "products": f"{products / floor_ms:.2f}x the floor's {floor_ms:.1f} ms; "
+        f"{products / two_threads_ms:.2f}x the {two_threads_ms:.1f} ms of its bare products "
+        "with every layer at 2 torch threads",
+        "other operators": "largest: "
+        + ", ".join(f"{name} {ms:.1f}" for name, ms in found.largest_other),
+        "outside operators": "Python, dispatch, the profiler's bookkeeping",
+    }
+    for name, ms in found.classes.items():
+        note = f"  ({notes[name]})" if name in notes else ""
+        print(f"    {name:<18} {ms:6.1f} ms {100 * ms / total:3.0f} %{note}")
+    maps = f"{'kernel maps':<18} {found.maps_ms:6.1f} ms"
+    print(f"    {maps}  (built apart, as every forward does first; profiled: not timed)")
+    share = (products + found.classes["feature-wise"]) / total
+    bound = share * found.plain_ms + found.maps_ms
+    print(
+        f"    products and feature-wise modules: {100 * share:.0f} % of the forward, about "
+        f"{share * found.plain_ms:.1f} of its unprofiled {found.plain_ms:.1f} ms; with the maps "
+        f"{bound:.1f} ms = {bound / floor_ms:.2f}x the floor (the network if gathers, scatters, "
+        "other operators and Python cost nothing)"
+    )
 
 
 def describe(impl: Impl, device: str = "cpu") -> str:
@@ -861,6 +1018,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{'met' if ratio <= goal else 'NOT met'}; sustained "
                 f"{1e3 * work / net_ms:.0f} of {rate:.0f} GFLOP/s dense"
             )
+    if args.device == "cpu":
+        print_breakdown(net_coords, designs, repeats)
     print(f"load average at the end: {', '.join(f'{v:.2f}' for v in os.getloadavg())}")
     configure(threads_before)
     return 0
