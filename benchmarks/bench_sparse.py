@@ -58,6 +58,7 @@ from vinelpr.sparse import (
     kernel_offsets,
     sparse_quantize,
 )
+from vinelpr.sparse.products import onednn_linear, set_onednn_products
 from vinelpr.sparse.workers import run_split, set_product_workers
 
 SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
@@ -125,6 +126,7 @@ class Impl:
     phases: dict[str, Callable[[], object]]
     note: str = ""
     workers: int = 1  # product workers (vinelpr.sparse.workers); they share at 1 thread
+    mm_only: bool = False  # the engine's float32 products through torch.mm, not oneDNN
 
 
 #: Untimed pause after 2-thread work before a 1-thread measurement, in which the OpenMP
@@ -486,30 +488,37 @@ class Design:
     conv: ConvProducts
     products: list[Product]
     shared: bool  # over two single-threaded product workers (else at 2 torch threads)
+    kernel: str  # "mm" (torch.mm, MKL) or "onednn" (oneDNN's linear primitive)
     ms: float
-    two_threads: list[Product] | None = None  # the products of the fastest at 2 threads
+    two_threads: Design | None = None  # the fastest at 2 torch threads
 
 
 def faster_designs(convs: list[ConvProducts], repeats: int, device: str = "cpu") -> list[Design]:
     """Each convolution's fastest design (per offset or all offsets gathered) with its
     forward time in ms; their times sum to the forward's bare-products floor. On the CPU
-    each design is timed both at 2 torch threads and shared by two single-threaded
-    product workers (one split per convolution, as a layer of the network waits for its
-    products before the next starts), and the faster counts: 2-thread products of a few
-    dozen rows run far below twice their 1-thread rate."""
+    each design is timed at 2 torch threads and shared by two single-threaded product
+    workers (one split per convolution, as a layer of the network waits for its products
+    before the next starts), each with both of torch's float32 product kernels (MKL's
+    ``torch.mm`` and oneDNN's linear primitive, when this torch has it), and the fastest
+    counts: 2-thread products of a few dozen rows run far below twice their 1-thread
+    rate."""
+    kernels = KERNELS if device == "cpu" and onednn_linear() is not None else ("mm",)
     designs = []
     for conv in convs:
         timed = []
         for products in (conv.per_offset, conv.gathered):
             for shared in (False, True) if device == "cpu" else (False,):
-                if shared:
-                    configure(1, 2)
-                else:
-                    configure(2)
-                ms = median_ms(products_runner(products, device, shared), repeats, device)
-                timed.append(Design(conv, products, shared, ms))
+                for kernel in kernels:
+                    if shared:
+                        configure(1, 2)
+                    else:
+                        configure(2)
+                    run = products_runner(products, device, shared, kernel)
+                    timed.append(
+                        Design(conv, products, shared, kernel, median_ms(run, repeats, device))
+                    )
         best = min(timed, key=lambda d: d.ms)
-        best.two_threads = min((d for d in timed if not d.shared), key=lambda d: d.ms).products
+        best.two_threads = min((d for d in timed if not d.shared), key=lambda d: d.ms)
         designs.append(best)
     configure(2)
     return designs
@@ -523,12 +532,17 @@ def _halved(products: list[Product]) -> list[Product]:
     return [(m // 2, k, n), (m - m // 2, k, n)]
 
 
+#: torch's float32 product kernels on the CPU: MKL's ``torch.mm``, oneDNN's linear.
+KERNELS = ("mm", "onednn")
+
+
 def products_runner(
-    products: list[Product], device: str = "cpu", shared: bool = False
+    products: list[Product], device: str = "cpu", shared: bool = False, kernel: str = "mm"
 ) -> Callable[[], None]:
     """A callable that runs the bare products one after another, or, with ``shared``,
     hands them out (a single product as two row halves) to the product workers in one
-    split, as the engine does (needs 1 torch thread and 2 product workers).
+    split, as the engine does (needs 1 torch thread and 2 product workers); ``kernel``
+    from :data:`KERNELS` (oneDNN returns a new tensor, as the engine uses it).
 
     Every product has its own right-hand side (as the weights of distinct offsets and
     layers), while the left-hand sides share one scratch buffer, as freshly gathered rows
@@ -549,11 +563,15 @@ def products_runner(
     ]
 
     work = sum(m * k * n for m, k, n in products)
+    linear = onednn_linear() if kernel == "onednn" else None
 
     def multiply(items: Sequence[int]) -> None:
         for i in items:
             a, b, dst = operands[i]
-            torch.mm(a, b, out=dst)
+            if linear is not None:
+                linear(a, b.t(), None, "none", [], "")
+            else:
+                torch.mm(a, b, out=dst)
 
     def run() -> None:
         if shared:
@@ -579,14 +597,25 @@ def floor_products(design: Design, backward: bool) -> list[Product]:
 
 def floor_runner(designs: list[Design], backward: bool, device: str = "cpu") -> Callable[[], None]:
     """The floor of a forward (or forward+backward): the products of every convolution in
-    its faster design and way; the shared ones first (one split per convolution), then
-    the 2-thread ones, so that the threads change once (in the other order the spinning
-    OpenMP threads slow the shared products down)."""
-    two = products_runner(
-        [p for d in designs if not d.shared for p in floor_products(d, backward)], device
-    )
+    its fastest design, way and kernel; the shared ones first (one split per
+    convolution), then the 2-thread ones, so that the threads change once (in the other
+    order the spinning OpenMP threads slow the shared products down)."""
+    two = [
+        products_runner(
+            [
+                p
+                for d in designs
+                if not d.shared and d.kernel == kernel
+                for p in floor_products(d, backward)
+            ],
+            device,
+            kernel=kernel,
+        )
+        for kernel in KERNELS
+        if any(not d.shared and d.kernel == kernel for d in designs)
+    ]
     shared = [
-        products_runner(floor_products(d, backward), device, shared=True)
+        products_runner(floor_products(d, backward), device, shared=True, kernel=d.kernel)
         for d in designs
         if d.shared
     ]
@@ -598,7 +627,8 @@ def floor_runner(designs: list[Design], backward: bool, device: str = "cpu") -> 
             for products in shared:
                 products()
             torch.set_num_threads(2)
-        two()
+        for products in two:
+            products()
 
     return run
 
@@ -645,7 +675,13 @@ def network_against_floor(
 #: Operator names of the forward's breakdown (:func:`forward_breakdown`), by what they do;
 #: every other operator counts as "other operators".
 OP_CLASSES = {
-    "products": ("aten::mm", "aten::addmm", "aten::addmm_", "aten::bmm"),
+    "products": (
+        "aten::mm",
+        "aten::addmm",
+        "aten::addmm_",
+        "aten::bmm",
+        "mkldnn::_linear_pointwise",
+    ),
     "gathers": ("aten::index_select", "aten::index", "aten::gather", "aten::embedding_bag"),
     "scatters": ("aten::index_add_", "aten::scatter_add_", "aten::index_copy_", "aten::scatter_"),
     "feature-wise": (
@@ -703,7 +739,7 @@ def forward_breakdown(coords: Tensor, designs: list[Design], rounds: int) -> Bre
 
         alongside = {
             "floor": floor_runner(designs, backward=False),
-            "two": products_runner([p for d in designs for p in d.two_threads or d.products]),
+            "two": floor_runner([d.two_threads or d for d in designs], backward=False),
             "maps": build,
         }
         net(prepared())  # warm-up
@@ -734,13 +770,13 @@ def forward_breakdown(coords: Tensor, designs: list[Design], rounds: int) -> Bre
     classes["other operators"] = 0.0
     other: list[tuple[str, float]] = []
     for key, us in self_us.items():
-        if not key.startswith("aten::"):
+        if "::" not in key:
             continue  # an autograd function's own time: its Python, outside operators
         ms = us / 1e3 / rounds  # per forward
         name = next((c for c, ops in OP_CLASSES.items() if key in ops), "other operators")
         classes[name] += ms
         if name == "other operators":
-            other.append((key.removeprefix("aten::"), ms))
+            other.append((key.split("::", 1)[1], ms))
     profiled_ms = 1e3 * statistics.mean(profiled)  # the operators' times are sums too
     classes["outside operators"] = max(0.0, profiled_ms - sum(classes.values()))
     configure(2)
@@ -758,23 +794,29 @@ def forward_breakdown(coords: Tensor, designs: list[Design], rounds: int) -> Bre
 
 def dense_matmul_rate(threads: int, repeats: int, device: str = "cpu") -> float:
     """GFLOP/s of this machine's dense float32 matrix product at ``threads`` (the best of
-    a few well-shaped sizes, medians over ``repeats``): an upper bound for any product."""
+    a few well-shaped sizes and, on the CPU, of both product kernels; medians over
+    ``repeats``): an upper bound for any product."""
     configure(threads)
     best = 0.0
+    linear = onednn_linear() if device == "cpu" else None
     gen = torch.Generator().manual_seed(0)
     for m, k, n in ((4096, 512, 512), (2048, 1024, 1024), (2058, 864, 128)):
         a = torch.randn(m, k, generator=gen).to(device)
         b = torch.randn(k, n, generator=gen).to(device)
         out = torch.empty(m, n, device=device)
-        ms = median_ms(lambda a=a, b=b, out=out: torch.mm(a, b, out=out), repeats, device)
-        best = max(best, 2 * m * k * n / ms / 1e6)
+        runs = [lambda a=a, b=b, out=out: torch.mm(a, b, out=out)]
+        if linear is not None:
+            runs.append(lambda a=a, b=b: linear(a, b.t(), None, "none", [], ""))
+        for run in runs:
+            best = max(best, 2 * m * k * n / median_ms(run, repeats, device) / 1e6)
     return best
 
 
 def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
     """The network's forward and forward+backward at 1 and 2 threads and its forward at
-    1 thread with 2 product workers (the library's one-scan inference default; CPU), or on
-    ``device`` (CUDA: one entry, synchronised)."""
+    1 thread with 2 product workers (the library's one-scan inference default; CPU), the
+    last also with every float32 product through torch.mm instead of oneDNN (when this
+    torch has oneDNN), or on ``device`` (CUDA: one entry, synchronised)."""
     torch.manual_seed(0)
     net = MinkUNeXtVineShape().to(device)
     coords = coords.to(device)
@@ -795,10 +837,20 @@ def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
     phases = {"fwd": forward, "fwdbwd": forward_backward}
     if device != "cpu":
         return [Impl(f"ours-{device}", 2, phases)]
+
+    def forward_mm() -> None:
+        previous = set_onednn_products(False)
+        try:
+            forward()
+        finally:
+            set_onednn_products(previous)
+
     # the product workers share forwards only (training runs torch's threads)
-    return [Impl(f"ours-{t}t", t, phases) for t in (1, 2)] + [
-        Impl("ours-1t+2w", 1, {"fwd": forward}, workers=2)
-    ]
+    impls = [Impl(f"ours-{t}t", t, phases) for t in (1, 2)]
+    impls.append(Impl("ours-1t+2w", 1, {"fwd": forward}, workers=2))
+    if onednn_linear() is not None:
+        impls.append(Impl("ours-1t+2w-mm", 1, {"fwd": forward_mm}, workers=2, mm_only=True))
+    return impls
 
 
 # --------------------------------------------------------------------------- main
@@ -845,9 +897,10 @@ def describe(impl: Impl, device: str = "cpu") -> str:
     """How a network configuration runs, in words."""
     if device != "cpu":
         return device
+    mm = ", torch.mm products" if impl.mm_only else ""
     if impl.workers > 1:
-        return f"{impl.threads} thread + {impl.workers} product workers"
-    return f"{impl.threads} thread(s)"
+        return f"{impl.threads} thread + {impl.workers} product workers{mm}"
+    return f"{impl.threads} thread(s){mm}"
 
 
 def _row(n: int, layer: tuple[int, int, int], impl: Impl, t: dict[str, float]) -> str:
@@ -983,8 +1036,10 @@ def main(argv: list[str] | None = None) -> int:
     floor = sum(d.ms for d in designs)
     shared = sum(d.ms for d in designs if d.shared)
     ways = (
-        f" (the faster per layer of 2 torch threads and two single-threaded product workers; "
-        f"{sum(d.shared for d in designs)} of {len(designs)} layers, {shared:.1f} ms, shared)"
+        f" (the fastest per layer of 2 torch threads and two single-threaded product workers, "
+        f"each with torch.mm and with oneDNN's linear kernel; {sum(d.shared for d in designs)} "
+        f"of {len(designs)} layers, {shared:.1f} ms, shared; "
+        f"{sum(d.kernel == 'onednn' for d in designs)} with oneDNN)"
         if args.device == "cpu"
         else ""
     )

@@ -926,11 +926,14 @@ def test_the_product_copy_follows_the_weight_and_refuses_autograd() -> None:
 
 def test_reduced_precision_products_run_on_padded_rows() -> None:
     """bfloat16 forward products see row counts rounded up to the bucket (fewer kernel
-    shapes), and return exactly the rows asked for; float32 products are plain ``mm``."""
+    shapes), and return exactly the rows asked for; float32 products are
+    ``products.product`` (oneDNN or ``mm``) on the rows as they are."""
+    from vinelpr.sparse.products import product
+
     gen = torch.Generator().manual_seed(0)
     a = torch.randn(37, 24, generator=gen)
     b = torch.randn(24, 10, generator=gen)
-    assert torch.equal(functional.forward_mm(a, b), torch.mm(a, b))
+    assert torch.equal(functional.forward_mm(a, b), product(a, b))
     out = torch.empty(37, 10, dtype=torch.bfloat16)
     reduced = functional.forward_mm(a.bfloat16(), b.bfloat16(), out=out)
     assert reduced is out and reduced.shape == (37, 10)

@@ -2,9 +2,11 @@
 
 Coordinates are (batch, x, y, z) integer voxel indices; at tensor stride ``s`` they are
 multiples of ``s``. Layers share a per-batch coordinate manager that caches every
-coordinate set and kernel map, so a forward pass builds each map once. Only standard
-torch operations are used (sort, searchsorted, index_select, index_add_, mm), so the same
-code runs on CPU and CUDA.
+coordinate set and kernel map, so a forward pass builds each map once. Only torch
+operations are used (sort, searchsorted, index_select, index_add_, mm), so the same code
+runs on CPU and CUDA; on the CPU the float32 matrix products go through oneDNN's linear
+primitive, which torch's CPU wheel carries, when it is there (:mod:`.products`;
+``set_onednn_products(False)``: ``torch.mm``).
 
 Results are reproducible bit for bit on a given device and thread count: no scatter of a
 convolution writes a row twice within one operation, so nothing depends on scheduling or
@@ -20,6 +22,7 @@ from vinelpr.sparse.kernel_map import KernelMap, ParentMap, kernel_offsets
 from vinelpr.sparse.nn import GELU, BatchNorm, Dropout, LayerNorm, ReLU
 from vinelpr.sparse.ops import cat
 from vinelpr.sparse.pooling import GeM, global_avg_pool, global_max_pool
+from vinelpr.sparse.products import onednn_products, set_onednn_products
 from vinelpr.sparse.quantize import collate, sparse_quantize
 from vinelpr.sparse.tensor import CoordinateManager, MapPlan, SparseTensor
 from vinelpr.sparse.workers import product_workers, set_product_workers
@@ -44,7 +47,9 @@ __all__ = [
     "global_avg_pool",
     "global_max_pool",
     "kernel_offsets",
+    "onednn_products",
     "product_workers",
+    "set_onednn_products",
     "set_product_workers",
     "sparse_quantize",
 ]

@@ -9,7 +9,7 @@ from torch import Tensor, nn
 
 from vinelpr.sparse.dispatch import ALGORITHMS, convolve
 from vinelpr.sparse.errors import SparseTensorError
-from vinelpr.sparse.functional import check_products, forward_mm, product_input
+from vinelpr.sparse.functional import pointwise_product
 from vinelpr.sparse.kernel_map import (
     KernelMap,
     ParentMap,
@@ -142,8 +142,7 @@ class Conv3d(_ConvBase):
         out_stride = x.stride * self.stride
         weight = self.product_weight()
         if self.kernel_size == 1 and self.stride == 1:  # a per-voxel linear map, no kernel map
-            check_products(x.feats, weight)
-            feats = forward_mm(product_input(x.feats, weight), weight[0])
+            feats = pointwise_product(x.feats, weight[0])
             return x.replace(self._finish(feats.to(x.feats.dtype)))
         kmap = x.manager.kernel_map(x.stride, out_stride, self.kernel_size)
         feats = convolve(x.feats, weight, kmap, self.algorithm, transposed=False)

@@ -53,7 +53,8 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
-from vinelpr.sparse.workers import product_workers, run_split, sharing
+from vinelpr.sparse.products import onednn_products, product
+from vinelpr.sparse.workers import product_workers, run_split, sharing, splits
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
 #: with more threads the blocks grow, so each parallel operation has enough work).
@@ -106,11 +107,15 @@ PRODUCT_ROW_BUCKET = 32
 
 
 def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
-    """``a @ b`` (into ``out`` when given) for a forward product; reduced-precision
-    operands run on rows padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
+    """``a @ b`` (into ``out`` when given) for a forward product (float32 on the CPU:
+    :func:`~vinelpr.sparse.products.product`); reduced-precision operands run on rows
+    padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
+    if a.dtype == torch.float32:
+        result = product(a, b)
+        return result if out is None else out.copy_(result)
     rows = a.shape[0]
     pad = -rows % PRODUCT_ROW_BUCKET
-    if a.dtype in (torch.float32, torch.float64) or pad == 0 or a.device.type != "cpu":
+    if a.dtype == torch.float64 or pad == 0 or a.device.type != "cpu":
         return torch.mm(a, b, out=out)
     padded = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
     result = torch.mm(padded, b)[:rows]
@@ -208,9 +213,9 @@ def _pair_rows(channels: int, x: Tensor) -> int:
 def _add_weight_grad(gw: Tensor, done: list[bool], k: int, xi: Tensor, go: Tensor) -> None:
     """gw[k] += xi^T @ go (written on the first contribution, no zeroing)."""
     if done[k]:
-        gw[k].addmm_(xi.t(), go)
+        gw[k].add_(product(xi.t(), go))
     else:
-        torch.mm(xi.t(), go, out=gw[k])
+        gw[k].copy_(product(xi.t(), go))
         done[k] = True
 
 
@@ -266,7 +271,7 @@ def _pairs_backward_joined(
     for j, k in enumerate(offsets):
         s, e = bounds[j], bounds[j + 1]
         if yx is not None:
-            torch.mm(go[s:e], weight[k].t(), out=yx[s:e])
+            yx[s:e].copy_(product(go[s:e], weight[k].t()))
         if gw is not None and xi is not None:
             _add_weight_grad(gw, done, k, xi[s:e], go[s:e])
     if gx is not None and yx is not None:
@@ -287,12 +292,13 @@ def _pairs_forward(
 
     def blocks(items: Sequence[int]) -> None:
         gbuf = x.new_empty((longest, c_in))  # scratch buffers per thread
-        ybuf = x.new_empty((longest, c_out))
+        # float32 products come back as new tensors (oneDNN): no product buffer
+        ybuf = None if x.dtype == torch.float32 else x.new_empty((longest, c_out))
         for j in items:
             for k, i, o in groups[j]:
                 n = i.numel()
                 g = _gather(x, i, gbuf[:n])
-                y = forward_mm(g, weight[k], out=ybuf[:n])
+                y = forward_mm(g, weight[k], out=None if ybuf is None else ybuf[:n])
                 out.index_add_(0, o, _accumulate(out, y))
 
     # groups of distinct blocks write distinct output rows (one group when unordered) and
@@ -320,12 +326,11 @@ def _pairs_backward(
     slices = [sl for group in groups for sl in group]
     gobuf = x.new_empty((longest, c_out))
     xbuf = x.new_empty((longest, c_in))
-    ybuf = x.new_empty((longest, c_in))
     for k, i, o in slices:
         n = i.numel()
         go = _gather(grad, o, gobuf[:n])
         if gx is not None:
-            gx.index_add_(0, i, torch.mm(go, weight[k].t(), out=ybuf[:n]))
+            gx.index_add_(0, i, product(go, weight[k].t()))
         if gw is not None:
             _add_weight_grad(gw, done, k, _gather(x, i, xbuf[:n]), go)
 
@@ -368,7 +373,11 @@ def _neighbour_source(x: Tensor, sides: _Sides, plan: Plan) -> tuple[Tensor, Any
     return _padded(x), lambda s, e: table[s * m : e * m]
 
 
-def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan: Plan) -> None:
+def _gather_forward(
+    out: Tensor | None, x: Tensor, weight: Tensor, sides: _Sides, plan: Plan, dtype: torch.dtype
+) -> Tensor:
+    """The planned offsets' products added to ``out``, or written into new outputs (in
+    ``dtype``) when ``out`` is None; returns the outputs."""
     m = len(plan)
     _, c_in, c_out = weight.shape
     source, index = _neighbour_source(x, sides, plan)
@@ -376,36 +385,49 @@ def _gather_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, plan:
     n_out = sides.n_out
     rows = _block_rows(m * c_in * x.element_size(), n_out, x.device)
     starts = range(0, n_out, rows)
+    if out is None and len(starts) == 1:  # one block: its product is the outputs
+        cols = _gather(source, index(0, n_out), x.new_empty((n_out * m, c_in)))
+        return _accumulate_as(forward_mm(cols.view(n_out, m * c_in), w), dtype)
+    target = x.new_empty((n_out, c_out), dtype=dtype) if out is None else out
 
     def blocks(items: Sequence[int]) -> None:
         buf = x.new_empty((rows * m, c_in))  # one scratch buffer per thread
         for s in items:
             e = min(n_out, s + rows)
             cols = _gather(source, index(s, e), buf[: (e - s) * m])
-            if out.dtype == x.dtype:
-                out[s:e].addmm_(cols.view(e - s, m * c_in), w)
+            products = forward_mm(cols.view(e - s, m * c_in), w)
+            if out is None:
+                target[s:e].copy_(products)
             else:
-                out[s:e].add_(forward_mm(cols.view(e - s, m * c_in), w))
+                target[s:e].add_(products)
 
     run_split(blocks, starts, n_out * m * c_in * c_out)
+    return target
 
 
-def _halved_product(out: Tensor, x: Tensor, weight: Tensor) -> None:
-    """``out = x @ weight`` in two row halves over the product workers when they are on
-    (the products in ``x``'s dtype, written in ``out``'s): the identity offset of a
-    submanifold map, or every offset of a products-first forward."""
+def _accumulate_as(products: Tensor, dtype: torch.dtype) -> Tensor:
+    """``products`` in ``dtype`` (themselves when they are)."""
+    return products if products.dtype == dtype else products.to(dtype)
+
+
+def _halved_product(x: Tensor, weight: Tensor, dtype: torch.dtype) -> Tensor:
+    """``x @ weight`` as new rows in ``dtype`` (the products in ``x``'s), in two row halves
+    over the product workers when they share: the identity offset of a submanifold map,
+    or every offset of a products-first forward."""
     n = x.shape[0]
-    halves = [(0, n // 2), (n // 2, n)] if n >= 2 else [(0, n)]
+    work = n * weight.shape[0] * weight.shape[1]
+    if n < 2 or not splits(2, work):
+        return _accumulate_as(forward_mm(x, weight), dtype)
+    out = x.new_empty((n, weight.shape[1]), dtype=dtype)
+    halves = [(0, n // 2), (n // 2, n)]
 
     def products(items: Sequence[int]) -> None:
         for j in items:
             s, e = halves[j]
-            if out.dtype == x.dtype:
-                forward_mm(x[s:e], weight, out=out[s:e])
-            else:
-                out[s:e].copy_(forward_mm(x[s:e], weight))
+            out[s:e].copy_(forward_mm(x[s:e], weight))
 
-    run_split(products, range(len(halves)), n * weight.shape[0] * weight.shape[1])
+    run_split(products, range(2), work)
+    return out
 
 
 def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> None:
@@ -415,12 +437,10 @@ def _col2im_forward(out: Tensor, x: Tensor, weight: Tensor, sides: _Sides) -> No
     kv, c_in, c_out = weight.shape
     n_in, n_out = sides.n_in, sides.n_out
     w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
-    y = x.new_empty((n_in * kv + 1, c_out))
-    y[n_in * kv].zero_()
-    _halved_product(y[: n_in * kv].view(n_in, kv * c_out), x, w)
+    # a zero input row appended: its products are the zero rows of the missing neighbours
+    y = _halved_product(_padded(x), w, x.dtype).view((n_in + 1) * kv, c_out)
     table = sides.kmap.table(sides.out_side)
-    steps = torch.arange(kv, device=x.device, dtype=torch.long)
-    index = (table.long() * kv + steps).masked_fill_(table == n_in, n_in * kv)
+    index = table.long() * kv + torch.arange(kv, device=x.device, dtype=torch.long)
     rows = _block_rows(kv * c_out * x.element_size(), n_out, x.device)
     starts = range(0, n_out, rows)
 
@@ -449,7 +469,7 @@ def _gather_weight_grad_from_columns(
     for s in range(0, n_out, rows):
         e = min(n_out, s + rows)
         cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
-        acc.addmm_(cols.view(e - s, m * c_in).t(), grad[s:e])
+        acc.add_(product(cols.view(e - s, m * c_in).t(), grad[s:e]))
     gw[list(plan)] = acc.view(m, c_in, c_out)
 
 
@@ -474,9 +494,9 @@ def _gather_backward(
         g = _gather(gp, table, buf[: n_in * m]).view(n_in, m, c_out)
         for j, k in enumerate(plan):
             if gx is not None:
-                gx.addmm_(g[:, j], weight[k].t())
+                gx.add_(product(g[:, j], weight[k].t()))
             if gw is not None:
-                torch.mm(x.t(), g[:, j], out=gw[k])
+                gw[k].copy_(product(x.t(), g[:, j]))
         return
     w_t = _weights(weight, plan).transpose(1, 2).reshape(m * c_out, c_in)  # block j: W^T
     acc = x.new_zeros((c_in, m * c_out)) if gw is not None else None
@@ -484,9 +504,9 @@ def _gather_backward(
         e = min(n_in, s + rows)
         g = _gather(gp, table[s * m : e * m], buf[: (e - s) * m]).view(e - s, m * c_out)
         if gx is not None:
-            gx[s:e].addmm_(g, w_t)
+            gx[s:e].add_(product(g, w_t))
         if acc is not None:
-            acc.addmm_(x[s:e].t(), g)
+            acc.add_(product(x[s:e].t(), g))
     if gw is not None and acc is not None:
         gw[list(plan)] = acc.view(c_in, m, c_out).permute(1, 0, 2)
 
@@ -534,20 +554,21 @@ class SparseConv(Function):
         ctx.save_for_backward(x, weight)
         ctx.sides = sides
         ctx.backward_plan = backward_plan
-        result = x.new_empty((sides.n_out, weight.shape[2]))
+        dtype = x.dtype
         x = product_input(x, weight)
         if forward_plan == COL2IM:
+            result = x.new_empty((sides.n_out, weight.shape[2]), dtype=dtype)
             _col2im_forward(result, x, weight, sides)
             return result
         ident = kmap.identity_offset
         plan = _with_centre(sides, forward_plan)
-        out = result
+        out = None
         if ident is not None and ident not in plan:
-            _halved_product(out, x, weight[ident])
-        else:
-            out.zero_()
+            out = _halved_product(x, weight[ident], dtype)
         if plan:
-            _gather_forward(out, x, weight, sides, plan)
+            out = _gather_forward(out, x, weight, sides, plan, dtype)
+        if out is None:
+            out = x.new_zeros((sides.n_out, weight.shape[2]), dtype=dtype)
         rest = _rest(sides, plan)
         if rest:
             _pairs_forward(out, x, weight, sides, rest)
@@ -567,11 +588,11 @@ class SparseConv(Function):
         gx = gw = None
         done = [False] * kv
         if need_x:
-            gx = torch.mm(grad, weight[ident].t()) if centre else x.new_zeros(x.shape)
+            gx = product(grad, weight[ident].t()) if centre else x.new_zeros(x.shape)
         if need_w:
             gw = torch.empty_like(weight)
             if centre:
-                torch.mm(x.t(), grad, out=gw[ident])
+                gw[ident].copy_(product(x.t(), grad))
                 done[ident] = True
         if plan and (need_x or need_w):
             if need_w and not need_x and c_in < c_out:
@@ -623,6 +644,31 @@ def sparse_conv(
     return SparseConv.apply(x, weight, kmap, transposed, plans[0], plans[1])
 
 
+class PointwiseProduct(Function):
+    """``x @ w`` (a 1x1 convolution) with the same product kernel whether autograd
+    records it or not (multistage training recomputes a forward with autograd and needs
+    the bits of the one without)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, w: Tensor) -> Tensor:
+        ctx.save_for_backward(x, w)
+        return forward_mm(x, w)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
+        x, w = ctx.saved_tensors
+        gx = product(grad, w.t()) if ctx.needs_input_grad[0] else None
+        gw = product(x.t(), grad) if ctx.needs_input_grad[1] else None
+        return gx, gw
+
+
+def pointwise_product(x: Tensor, w: Tensor) -> Tensor:
+    """A 1x1 convolution's product ``x @ w`` (see :class:`PointwiseProduct`)."""
+    check_products(x, w)
+    return PointwiseProduct.apply(product_input(x, w), w)
+
+
 # --------------------------------------------------------------------------- slots
 
 
@@ -668,11 +714,11 @@ class SlotConv(Function):
         grad = grad.contiguous()
         gx = gw = None
         if ctx.needs_input_grad[0]:
-            g_buf = torch.mm(grad, weight.reshape(kv * c_in, c_out).t())
+            g_buf = product(grad, weight.reshape(kv * c_in, c_out).t())
             gx = _slot_read(g_buf.view(-1, c_in), pmap)
         if ctx.needs_input_grad[1]:
             buf = _slot_fill(x, pmap).view(pmap.n_coarse, kv * c_in)
-            gw = torch.mm(buf.t(), grad).view(kv, c_in, c_out)
+            gw = product(buf.t(), grad).view(kv, c_in, c_out)
         return gx, gw, None
 
 
@@ -684,7 +730,7 @@ class SlotConvTranspose(Function):
         kv, c_in, c_out = weight.shape
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
-        if x.dtype == weight.dtype:  # one batched product, offset-major: no weight copy
+        if x.dtype == weight.dtype and not _one_product(x):  # batched, no weight copy
             x = x.contiguous()
             y = torch.bmm(x.expand(kv, *x.shape), weight).view(-1, c_out)  # (K * n_coarse)
             rows = pmap.kidx * pmap.n_coarse + pmap.coarse_idx
@@ -703,10 +749,17 @@ class SlotConvTranspose(Function):
         gx = gw = None
         if ctx.needs_input_grad[0]:
             w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
-            gx = torch.mm(g_buf, w.t())
+            gx = product(g_buf, w.t())
         if ctx.needs_input_grad[1]:
-            gw = torch.mm(x.t(), g_buf).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
+            gw = product(x.t(), g_buf).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
         return gx, gw, None
+
+
+def _one_product(x: Tensor) -> bool:
+    """Whether a transposed slot convolution multiplies all child offsets in one product
+    (oneDNN on the CPU in float32: faster than the batched product despite the weight's
+    reshuffled copy)."""
+    return x.device.type == "cpu" and x.dtype == torch.float32 and onednn_products()
 
 
 def conv_slots(x: Tensor, weight: Tensor, pmap: ParentMap, transposed: bool = False) -> Tensor:

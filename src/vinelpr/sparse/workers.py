@@ -24,7 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
-__all__ = ["product_workers", "run_split", "set_product_workers", "sharing"]
+__all__ = ["product_workers", "run_split", "set_product_workers", "sharing", "splits"]
 
 #: Fewest multiply-adds a split must carry (below, handing work to a thread costs more).
 MIN_SPLIT_WORK = 4_000_000
@@ -74,6 +74,11 @@ def sharing() -> bool:
     return _State.workers >= 2 and _State.pool is not None and torch.get_num_threads() == 1
 
 
+def splits(items: int, work: int) -> bool:
+    """Whether :func:`run_split` shares ``items`` carrying ``work`` multiply-adds."""
+    return sharing() and items >= 2 and work >= MIN_SPLIT_WORK
+
+
 class _Claims:
     """Items handed out one at a time to whichever thread asks first; the caller waits
     only for the items the helper has taken, not for a helper still waiting to run."""
@@ -118,7 +123,7 @@ def run_split(run: Callable[[Sequence[int]], None], items: Sequence[int], work: 
     is large enough: whichever thread is free runs the next item, so a helper that the
     scheduler holds back (a busy CPU) costs no waiting; the caller then runs its share.
     Each item must write its own rows: results do not depend on which thread ran it."""
-    if not sharing() or len(items) < 2 or work < MIN_SPLIT_WORK:
+    if not splits(len(items), work):
         run(items)
         return
     claims = _Claims(len(items))

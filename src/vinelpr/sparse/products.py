@@ -1,0 +1,88 @@
+"""The convolutions' matrix products on the CPU: oneDNN's linear primitive, or torch.mm.
+
+torch's CPU wheel carries two float32 matrix-product kernels: MKL's sgemm, behind
+``torch.mm``, and oneDNN's linear primitive (``torch.ops.mkldnn._linear_pointwise``, the
+kernel torch's own compiler uses for linear layers). On the development machine (AMD
+EPYC, AVX-512), where MKL takes a slower path, oneDNN computed this engine's products
+1.35x-2.4x faster than ``torch.mm``: 13 x 256 @ 256 x 1024 in 0.074 against 0.157 ms,
+2,058 x 832 @ 832 x 128 in 2.19 against 5.12 ms (one thread; ``bench_sparse.py``
+measures both). It reads the weight in place (``w.t()``, a view) and returns a new
+tensor; its rows do not depend on how many rows a call has (tested), so products split
+over the product workers keep their bits.
+
+:func:`product` uses oneDNN for float32 CPU operands when this torch has it and it
+passes a small self-test on first use, and ``torch.mm`` otherwise (CUDA, other dtypes,
+other builds); neither is recorded by autograd through this function, so it serves the
+hand-written forward and backward passes and forwards without autograd.
+:func:`set_onednn_products` turns it off (the comparisons of the benchmarks).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor
+
+__all__ = ["onednn_linear", "onednn_products", "product", "set_onednn_products"]
+
+
+class _State:
+    enabled: bool | None = None  # None: not probed yet
+    linear: Any = None
+
+
+def _probe() -> Any:
+    """oneDNN's linear operator when this torch has one that computes ``a @ w`` right."""
+    try:
+        if not torch.backends.mkldnn.is_available():
+            return None
+        linear = torch.ops.mkldnn._linear_pointwise
+        gen = torch.Generator().manual_seed(0)
+        a = torch.randn(5, 7, generator=gen)
+        w = torch.randn(7, 3, generator=gen)
+        result = linear(a, w.t(), None, "none", [], "")
+        if result.shape != (5, 3) or not torch.allclose(result, a @ w, atol=1e-5, rtol=1e-5):
+            return None
+        return linear
+    except (AttributeError, RuntimeError, NotImplementedError):
+        return None
+
+
+def onednn_linear() -> Any:
+    """oneDNN's linear operator, ``linear(a, w.t(), None, "none", [], "") == a @ w``, or
+    None when this torch lacks it (probed once)."""
+    if _State.enabled is None:
+        _State.linear = _probe()
+        _State.enabled = _State.linear is not None
+    return _State.linear
+
+
+def onednn_products() -> bool:
+    """Whether :func:`product` runs float32 CPU products through oneDNN."""
+    onednn_linear()
+    assert _State.enabled is not None
+    return _State.enabled
+
+
+def set_onednn_products(enabled: bool) -> bool:
+    """Run float32 CPU products through oneDNN (when available) or ``torch.mm``; returns
+    the previous setting."""
+    previous = onednn_products()
+    _State.enabled = bool(enabled) and onednn_linear() is not None
+    return previous
+
+
+def product(a: Tensor, w: Tensor) -> Tensor:
+    """``a @ w`` as a new tensor: oneDNN for float32 CPU operands with rows (see the
+    module docstring), ``torch.mm`` otherwise."""
+    if (
+        a.dtype == torch.float32
+        and w.dtype == torch.float32
+        and a.device.type == "cpu"
+        and a.shape[0] > 0
+        and w.numel() > 0
+        and onednn_products()
+    ):
+        return _State.linear(a, w.t(), None, "none", [], "")
+    return torch.mm(a, w)

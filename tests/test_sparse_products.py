@@ -1,0 +1,68 @@
+"""The convolutions' CPU matrix products (oneDNN's linear primitive or torch.mm)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from vinelpr.sparse import products
+from vinelpr.sparse.products import onednn_linear, onednn_products, product, set_onednn_products
+
+
+def _operands(m: int, k: int, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    return torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
+
+
+@pytest.mark.parametrize("shape", [(13, 256, 96), (1077, 32, 128), (39, 96, 24), (1, 7, 3)])
+def test_products_equal_a_float64_reference(shape: tuple[int, int, int]) -> None:
+    a, w = _operands(*shape, seed=0)
+    reference = a.double() @ w.double()
+    scale = float(reference.abs().max())
+    for left, right in ((a, w), (a.t().contiguous().t(), w), (a, w.t().contiguous().t())):
+        result = product(left, right)
+        assert result.shape == reference.shape and result.dtype == torch.float32
+        assert float((result.double() - reference).abs().max()) <= 1e-5 * scale
+
+
+def test_a_products_rows_do_not_depend_on_how_many_rows_it_has() -> None:
+    """The product workers split a product's rows in halves and offsets' rows in blocks:
+    each row must come out bit for bit as in the whole product."""
+    for m, k, n in ((1077, 128, 32), (115, 192, 768), (40, 1024, 256), (2058, 125, 32)):
+        a, w = _operands(m, k, n, seed=1)
+        whole = product(a, w)
+        for cut in (1, m // 3, m // 2):
+            assert torch.equal(torch.cat([product(a[:cut], w), product(a[cut:], w)]), whole)
+
+
+def test_without_onednn_products_are_torch_mm_and_other_dtypes_always_are() -> None:
+    a, w = _operands(37, 24, 10, seed=2)
+    previous = set_onednn_products(False)
+    try:
+        assert not onednn_products()
+        assert torch.equal(product(a, w), torch.mm(a, w))
+    finally:
+        set_onednn_products(previous)
+    assert onednn_products() == previous
+    assert torch.equal(product(a.double(), w.double()), torch.mm(a.double(), w.double()))
+    assert product(a[:0], w).shape == (0, 10)
+
+
+def test_onednn_is_used_when_this_torch_has_it() -> None:
+    """On x86 CPU wheels of torch the probe finds oneDNN's linear primitive; a torch without
+    one (or one that computes it wrong) falls back to torch.mm."""
+    if not torch.backends.mkldnn.is_available():
+        pytest.skip("this torch has no oneDNN")
+    assert onednn_linear() is not None and onednn_products()
+    a, w = _operands(9, 5, 4, seed=3)
+    assert torch.allclose(onednn_linear()(a, w.t(), None, "none", [], ""), a @ w, atol=1e-5)
+
+
+def test_a_torch_without_onednn_falls_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(products._State, "enabled", None)
+    monkeypatch.setattr(products._State, "linear", None)
+    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)
+    assert onednn_linear() is None and not onednn_products()
+    assert not set_onednn_products(True) and not onednn_products()  # cannot be turned on
+    a, w = _operands(6, 5, 4, seed=4)
+    assert torch.equal(product(a, w), torch.mm(a, w))
