@@ -6,7 +6,13 @@ import pytest
 import torch
 
 from vinelpr.sparse import products
-from vinelpr.sparse.products import onednn_linear, onednn_products, product, set_onednn_products
+from vinelpr.sparse.products import (
+    onednn_linear,
+    onednn_products,
+    product,
+    set_onednn_products,
+    uses_onednn,
+)
 
 
 def _operands(m: int, k: int, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -27,12 +33,25 @@ def test_products_equal_a_float64_reference(shape: tuple[int, int, int]) -> None
 
 def test_a_products_rows_do_not_depend_on_how_many_rows_it_has() -> None:
     """The product workers split a product's rows in halves and offsets' rows in blocks:
-    each row must come out bit for bit as in the whole product."""
+    given the whole product's row count, each part takes the whole's kernel and every
+    row comes out bit for bit as in the whole product."""
     for m, k, n in ((1077, 128, 32), (115, 192, 768), (40, 1024, 256), (2058, 125, 32)):
         a, w = _operands(m, k, n, seed=1)
         whole = product(a, w)
         for cut in (1, m // 3, m // 2):
-            assert torch.equal(torch.cat([product(a[:cut], w), product(a[cut:], w)]), whole)
+            parts = [product(a[:cut], w, rows=m), product(a[cut:], w, rows=m)]
+            assert torch.equal(torch.cat(parts), whole)
+
+
+def test_the_kernel_follows_the_products_size() -> None:
+    """Small or thin products stay with torch.mm (faster there), large ones use oneDNN."""
+    if not onednn_products():
+        pytest.skip("this torch has no oneDNN")
+    assert not uses_onednn(40, 128, 32)  # small: oneDNN's per-call cost dominates
+    assert not uses_onednn(100_000, 8, 32)  # thin inner dimension
+    assert uses_onednn(13, 256, 1024) and uses_onednn(1077, 32, 128)
+    a, w = _operands(40, 128, 32, seed=5)
+    assert torch.equal(product(a, w), torch.mm(a, w))
 
 
 def test_without_onednn_products_are_torch_mm_and_other_dtypes_always_are() -> None:

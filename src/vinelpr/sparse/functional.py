@@ -53,7 +53,7 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
-from vinelpr.sparse.products import onednn_products, product
+from vinelpr.sparse.products import product, uses_onednn
 from vinelpr.sparse.workers import product_workers, run_split, sharing, splits
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
@@ -106,13 +106,12 @@ def _gather(src: Tensor, index: Tensor, out: Tensor) -> Tensor:
 PRODUCT_ROW_BUCKET = 32
 
 
-def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
-    """``a @ b`` (into ``out`` when given) for a forward product (float32 on the CPU:
-    :func:`~vinelpr.sparse.products.product`); reduced-precision operands run on rows
-    padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
+def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None, rows: int | None = None) -> Tensor:
+    """``a @ b`` (into ``out`` when given) for a forward product (float32:
+    :func:`~vinelpr.sparse.products.product`, ``rows`` as there); reduced-precision
+    operands run on rows padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
     if a.dtype == torch.float32:
-        result = product(a, b)
-        return result if out is None else out.copy_(result)
+        return _product_into(out, a, b, rows)
     rows = a.shape[0]
     pad = -rows % PRODUCT_ROW_BUCKET
     if a.dtype == torch.float64 or pad == 0 or a.device.type != "cpu":
@@ -120,6 +119,24 @@ def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
     padded = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
     result = torch.mm(padded, b)[:rows]
     return result if out is None else out.copy_(result)
+
+
+def _product_into(out: Tensor | None, a: Tensor, b: Tensor, rows: int | None = None) -> Tensor:
+    """``a @ b`` (:func:`~vinelpr.sparse.products.product`) written into ``out`` when
+    given (``torch.mm`` straight into it when that is the kernel)."""
+    if out is None:
+        return product(a, b, rows)
+    if a.device.type == "cpu" and uses_onednn(a.shape[0] if rows is None else rows, *b.shape):
+        return out.copy_(product(a, b, rows))
+    return torch.mm(a, b, out=out)
+
+
+def _add_product(out: Tensor, a: Tensor, b: Tensor, rows: int | None = None) -> Tensor:
+    """``out += a @ b`` (:func:`~vinelpr.sparse.products.product`; ``addmm_`` when that is
+    ``torch.mm``)."""
+    if a.device.type == "cpu" and uses_onednn(a.shape[0] if rows is None else rows, *b.shape):
+        return out.add_(product(a, b, rows))
+    return out.addmm_(a, b)
 
 
 def _accumulate(out: Tensor, products: Tensor) -> Tensor:
@@ -213,9 +230,9 @@ def _pair_rows(channels: int, x: Tensor) -> int:
 def _add_weight_grad(gw: Tensor, done: list[bool], k: int, xi: Tensor, go: Tensor) -> None:
     """gw[k] += xi^T @ go (written on the first contribution, no zeroing)."""
     if done[k]:
-        gw[k].add_(product(xi.t(), go))
+        gw[k].addmm_(xi.t(), go)
     else:
-        gw[k].copy_(product(xi.t(), go))
+        torch.mm(xi.t(), go, out=gw[k])
         done[k] = True
 
 
@@ -271,7 +288,7 @@ def _pairs_backward_joined(
     for j, k in enumerate(offsets):
         s, e = bounds[j], bounds[j + 1]
         if yx is not None:
-            yx[s:e].copy_(product(go[s:e], weight[k].t()))
+            _product_into(yx[s:e], go[s:e], weight[k].t())
         if gw is not None and xi is not None:
             _add_weight_grad(gw, done, k, xi[s:e], go[s:e])
     if gx is not None and yx is not None:
@@ -298,7 +315,8 @@ def _pairs_forward(
             for k, i, o in groups[j]:
                 n = i.numel()
                 g = _gather(x, i, gbuf[:n])
-                y = forward_mm(g, weight[k], out=None if ybuf is None else ybuf[:n])
+                rows = sides.kmap.counts[k]  # the kernel of the offset's whole product
+                y = forward_mm(g, weight[k], out=None if ybuf is None else ybuf[:n], rows=rows)
                 out.index_add_(0, o, _accumulate(out, y))
 
     # groups of distinct blocks write distinct output rows (one group when unordered) and
@@ -330,7 +348,7 @@ def _pairs_backward(
         n = i.numel()
         go = _gather(grad, o, gobuf[:n])
         if gx is not None:
-            gx.index_add_(0, i, product(go, weight[k].t()))
+            gx.index_add_(0, i, product(go, weight[k].t(), sides.kmap.counts[k]))
         if gw is not None:
             _add_weight_grad(gw, done, k, _gather(x, i, xbuf[:n]), go)
 
@@ -395,11 +413,17 @@ def _gather_forward(
         for s in items:
             e = min(n_out, s + rows)
             cols = _gather(source, index(s, e), buf[: (e - s) * m])
-            products = forward_mm(cols.view(e - s, m * c_in), w)
-            if out is None:
-                target[s:e].copy_(products)
+            cols2d = cols.view(e - s, m * c_in)
+            if cols2d.dtype != target.dtype:  # reduced-precision products
+                products = forward_mm(cols2d, w, rows=n_out)
+                if out is None:
+                    target[s:e].copy_(products)
+                else:
+                    target[s:e].add_(products)
+            elif out is None:
+                forward_mm(cols2d, w, out=target[s:e], rows=n_out)
             else:
-                target[s:e].add_(products)
+                _add_product(target[s:e], cols2d, w, n_out)
 
     run_split(blocks, starts, n_out * m * c_in * c_out)
     return target
@@ -424,7 +448,7 @@ def _halved_product(x: Tensor, weight: Tensor, dtype: torch.dtype) -> Tensor:
     def products(items: Sequence[int]) -> None:
         for j in items:
             s, e = halves[j]
-            out[s:e].copy_(forward_mm(x[s:e], weight))
+            out[s:e].copy_(forward_mm(x[s:e], weight, rows=n))
 
     run_split(products, range(2), work)
     return out
@@ -469,7 +493,7 @@ def _gather_weight_grad_from_columns(
     for s in range(0, n_out, rows):
         e = min(n_out, s + rows)
         cols = _gather(xp, table[s * m : e * m], buf[: (e - s) * m])
-        acc.add_(product(cols.view(e - s, m * c_in).t(), grad[s:e]))
+        acc.addmm_(cols.view(e - s, m * c_in).t(), grad[s:e])
     gw[list(plan)] = acc.view(m, c_in, c_out)
 
 
@@ -494,9 +518,9 @@ def _gather_backward(
         g = _gather(gp, table, buf[: n_in * m]).view(n_in, m, c_out)
         for j, k in enumerate(plan):
             if gx is not None:
-                gx.add_(product(g[:, j], weight[k].t()))
+                _add_product(gx, g[:, j], weight[k].t())
             if gw is not None:
-                gw[k].copy_(product(x.t(), g[:, j]))
+                torch.mm(x.t(), g[:, j], out=gw[k])
         return
     w_t = _weights(weight, plan).transpose(1, 2).reshape(m * c_out, c_in)  # block j: W^T
     acc = x.new_zeros((c_in, m * c_out)) if gw is not None else None
@@ -504,9 +528,9 @@ def _gather_backward(
         e = min(n_in, s + rows)
         g = _gather(gp, table[s * m : e * m], buf[: (e - s) * m]).view(e - s, m * c_out)
         if gx is not None:
-            gx[s:e].add_(product(g, w_t))
+            _add_product(gx[s:e], g, w_t, n_in)
         if acc is not None:
-            acc.add_(product(x[s:e].t(), g))
+            acc.addmm_(x[s:e].t(), g)
     if gw is not None and acc is not None:
         gw[list(plan)] = acc.view(c_in, m, c_out).permute(1, 0, 2)
 
@@ -592,7 +616,7 @@ class SparseConv(Function):
         if need_w:
             gw = torch.empty_like(weight)
             if centre:
-                gw[ident].copy_(product(x.t(), grad))
+                torch.mm(x.t(), grad, out=gw[ident])
                 done[ident] = True
         if plan and (need_x or need_w):
             if need_w and not need_x and c_in < c_out:
@@ -659,7 +683,7 @@ class PointwiseProduct(Function):
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None]:
         x, w = ctx.saved_tensors
         gx = product(grad, w.t()) if ctx.needs_input_grad[0] else None
-        gw = product(x.t(), grad) if ctx.needs_input_grad[1] else None
+        gw = torch.mm(x.t(), grad) if ctx.needs_input_grad[1] else None
         return gx, gw
 
 
@@ -718,7 +742,7 @@ class SlotConv(Function):
             gx = _slot_read(g_buf.view(-1, c_in), pmap)
         if ctx.needs_input_grad[1]:
             buf = _slot_fill(x, pmap).view(pmap.n_coarse, kv * c_in)
-            gw = product(buf.t(), grad).view(kv, c_in, c_out)
+            gw = torch.mm(buf.t(), grad).view(kv, c_in, c_out)
         return gx, gw, None
 
 
@@ -730,7 +754,7 @@ class SlotConvTranspose(Function):
         kv, c_in, c_out = weight.shape
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
-        if x.dtype == weight.dtype and not _one_product(x):  # batched, no weight copy
+        if x.dtype == weight.dtype and not _one_product(x, pmap.n_coarse, c_in, kv * c_out):
             x = x.contiguous()
             y = torch.bmm(x.expand(kv, *x.shape), weight).view(-1, c_out)  # (K * n_coarse)
             rows = pmap.kidx * pmap.n_coarse + pmap.coarse_idx
@@ -751,15 +775,15 @@ class SlotConvTranspose(Function):
             w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
             gx = product(g_buf, w.t())
         if ctx.needs_input_grad[1]:
-            gw = product(x.t(), g_buf).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
+            gw = torch.mm(x.t(), g_buf).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
         return gx, gw, None
 
 
-def _one_product(x: Tensor) -> bool:
+def _one_product(x: Tensor, rows: int, inner: int, columns: int) -> bool:
     """Whether a transposed slot convolution multiplies all child offsets in one product
     (oneDNN on the CPU in float32: faster than the batched product despite the weight's
-    reshuffled copy)."""
-    return x.device.type == "cpu" and x.dtype == torch.float32 and onednn_products()
+    reshuffled copy); otherwise one batched product without a copy of the weight."""
+    return x.device.type == "cpu" and x.dtype == torch.float32 and uses_onednn(rows, inner, columns)
 
 
 def conv_slots(x: Tensor, weight: Tensor, pmap: ParentMap, transposed: bool = False) -> Tensor:

@@ -10,10 +10,11 @@ measures both). It reads the weight in place (``w.t()``, a view) and returns a n
 tensor; its rows do not depend on how many rows a call has (tested), so products split
 over the product workers keep their bits.
 
-:func:`product` uses oneDNN for float32 CPU operands when this torch has it and it
-passes a small self-test on first use, and ``torch.mm`` otherwise (CUDA, other dtypes,
-other builds); neither is recorded by autograd through this function, so it serves the
-hand-written forward and backward passes and forwards without autograd.
+:func:`product` uses oneDNN for float32 CPU products large enough and not too thin
+(:func:`uses_onednn`) when this torch has it and it passes a small self-test on first
+use, and ``torch.mm`` otherwise (small or thin products, CUDA, other dtypes, other
+builds). The weight gradients of the backward passes (``x^T @ grad``, a long inner
+dimension) stay with ``torch.mm``, which ran them faster in most measured shapes.
 :func:`set_onednn_products` turns it off (the comparisons of the benchmarks).
 """
 
@@ -24,7 +25,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["onednn_linear", "onednn_products", "product", "set_onednn_products"]
+__all__ = ["onednn_linear", "onednn_products", "product", "set_onednn_products", "uses_onednn"]
 
 
 class _State:
@@ -73,16 +74,37 @@ def set_onednn_products(enabled: bool) -> bool:
     return previous
 
 
-def product(a: Tensor, w: Tensor) -> Tensor:
-    """``a @ w`` as a new tensor: oneDNN for float32 CPU operands with rows (see the
-    module docstring), ``torch.mm`` otherwise."""
+#: oneDNN runs products of at least this many multiply-adds ...
+ONEDNN_MIN_WORK = 1 << 21
+#: ... and at least this long an inner dimension; below, its per-call cost or its thin
+#: kernels lose to ``torch.mm`` (measured on 2 cores: a 40 x 128 @ 128 x 32 product at
+#: 0.24-0.32x of ``torch.mm``'s speed, 100,000 x 8 @ 8 x 32 at 0.80x with 2 threads; from
+#: 1,000 x 32 @ 32 x 128 up, 1.3-4.3x faster).
+ONEDNN_MIN_INNER = 32
+
+
+def uses_onednn(rows: int, inner: int, columns: int) -> bool:
+    """Whether :func:`product` runs a float32 CPU product of these sizes through oneDNN."""
+    return (
+        inner >= ONEDNN_MIN_INNER
+        and columns > 0
+        and rows * inner * columns >= ONEDNN_MIN_WORK
+        and onednn_products()
+    )
+
+
+def product(a: Tensor, w: Tensor, rows: int | None = None) -> Tensor:
+    """``a @ w`` as a new tensor: oneDNN for float32 CPU operands of :func:`uses_onednn`
+    sizes (see the module docstring), ``torch.mm`` otherwise. ``rows`` are the rows of
+    the whole product when ``a`` holds a part of them (a block, a half), so that every
+    part takes the kernel of the whole and the result keeps its bits however it is
+    split."""
     if (
         a.dtype == torch.float32
         and w.dtype == torch.float32
         and a.device.type == "cpu"
         and a.shape[0] > 0
-        and w.numel() > 0
-        and onednn_products()
+        and uses_onednn(a.shape[0] if rows is None else rows, a.shape[1], w.shape[1])
     ):
         return _State.linear(a, w.t(), None, "none", [], "")
     return torch.mm(a, w)
