@@ -155,6 +155,11 @@ def main() -> None:
         help="the convolutions' products (see bench_precision.py)",
     )
     parser.add_argument(
+        "--torch-mm",
+        action="store_true",
+        help="float32 products through torch.mm instead of oneDNN (for comparison)",
+    )
+    parser.add_argument(
         "--load", type=int, default=0, help="busy background processes (steadiness mode)"
     )
     parser.add_argument("--load-seconds", type=float, default=300.0, help="their time limit")
@@ -178,6 +183,10 @@ def main() -> None:
     from vinelpr.retrieval import IndexConfig, faiss_available
 
     set_inference_threads(args.threads, args.product_workers)
+    if args.torch_mm:
+        from vinelpr.sparse import set_onednn_products
+
+        set_onednn_products(False)
     torch.manual_seed(0)
     pairs, extrinsic = simulated_pairs(args.preset, args.pairs)
     model, _ = fold_batchnorm(build_model("minkunext_vine").eval())  # as the Localizer's
@@ -193,7 +202,7 @@ def main() -> None:
         f"{args.rerank_k}; {len(pairs)} "
         f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
         f"{args.threads} torch thread(s), {args.product_workers} product worker(s); "
-        f"BatchNorm folded; {args.precision} products"
+        f"BatchNorm folded; {args.precision} products" + (" (torch.mm)" if args.torch_mm else "")
     )
 
     def make_localizer(num: int, threads: int) -> Localizer:

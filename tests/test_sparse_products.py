@@ -85,3 +85,21 @@ def test_a_torch_without_onednn_falls_back(monkeypatch: pytest.MonkeyPatch) -> N
     assert not set_onednn_products(True) and not onednn_products()  # cannot be turned on
     a, w = _operands(6, 5, 4, seed=4)
     assert torch.equal(product(a, w), torch.mm(a, w))
+
+
+def test_onednn_products_run_on_a_few_padded_row_counts_without_changing_a_bit() -> None:
+    """oneDNN sets up a kernel per row count; its products run on zero-padded rows of a
+    few sizes (8 per octave), and the real rows keep the bits of the unpadded product."""
+    if not onednn_products():
+        pytest.skip("this torch has no oneDNN")
+    from vinelpr.sparse.products import padded_rows
+
+    assert [padded_rows(m) for m in (1, 16, 17, 31, 32, 33, 100, 1077)] == [
+        16, 16, 18, 32, 32, 36, 104, 1152,
+    ]  # fmt: skip
+    sizes = {padded_rows(m) for m in range(1025, 2049)}  # one octave
+    assert len(sizes) == 8 and all(padded_rows(m) - m < m / 8 for m in range(17, 5000))
+    linear = onednn_linear()
+    for m, k, n in ((13, 256, 1024), (1077, 32, 128), (2058, 125, 32)):
+        a, w = _operands(m, k, n, seed=6)
+        assert torch.equal(product(a, w), linear(a, w.t(), None, "none", [], ""))

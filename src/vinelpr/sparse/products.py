@@ -83,6 +83,21 @@ ONEDNN_MIN_WORK = 1 << 21
 ONEDNN_MIN_INNER = 32
 
 
+#: oneDNN sets up a kernel for every new row count (about 0.5 ms measured), and every scan
+#: brings new ones: its products run on rows padded with zeros up to one of 8 sizes per
+#: octave (at most 12.5 % more rows; no fewer than this), so that the kernels of a few
+#: sizes serve them all. Padding changes no bit of the real rows (tested).
+ONEDNN_MIN_ROWS = 16
+
+
+def padded_rows(rows: int) -> int:
+    """The row count oneDNN computes ``rows`` rows with (see :data:`ONEDNN_MIN_ROWS`)."""
+    if rows <= ONEDNN_MIN_ROWS:
+        return ONEDNN_MIN_ROWS
+    step = 1 << (rows.bit_length() - 4)
+    return -(-rows // step) * step
+
+
 def uses_onednn(rows: int, inner: int, columns: int) -> bool:
     """Whether :func:`product` runs a float32 CPU product of these sizes through oneDNN."""
     return (
@@ -106,5 +121,10 @@ def product(a: Tensor, w: Tensor, rows: int | None = None) -> Tensor:
         and a.shape[0] > 0
         and uses_onednn(a.shape[0] if rows is None else rows, a.shape[1], w.shape[1])
     ):
-        return _State.linear(a, w.t(), None, "none", [], "")
+        m = a.shape[0]
+        pad = padded_rows(m) - m
+        if pad:
+            a = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
+        result = _State.linear(a, w.t(), None, "none", [], "")
+        return result[:m] if pad else result
     return torch.mm(a, w)
