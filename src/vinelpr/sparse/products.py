@@ -8,7 +8,11 @@ EPYC, AVX-512), where MKL takes a slower path, oneDNN computed this engine's pro
 2,058 x 832 @ 832 x 128 in 2.19 against 5.12 ms (one thread; ``bench_sparse.py``
 measures both). It reads the weight in place (``w.t()``, a view) and returns a new
 tensor; its rows do not depend on how many rows a call has (tested), so products split
-over the product workers keep their bits.
+over the product workers keep their bits, and its products run on rows zero-padded to a
+few sizes (:func:`padded_rows`): it sets up a kernel for every new row count (about
+0.5 ms), and every scan brings new ones. On 76 distinct scans of the demo site (the
+full-size model, one forward each, one torch thread with two product workers) the
+forward took 0.88x the time of ``torch.mm`` with the padding and 1.21x without it.
 
 :func:`product` uses oneDNN for float32 CPU products large enough and not too thin
 (:func:`uses_onednn`) when this torch has it and it passes a small self-test on first
