@@ -70,17 +70,28 @@ def test_without_onednn_products_are_torch_mm_and_other_dtypes_always_are() -> N
 def test_onednn_is_used_when_this_torch_has_it() -> None:
     """On x86 CPU wheels of torch the probe finds oneDNN's linear primitive; a torch without
     one (or one that computes it wrong) falls back to torch.mm."""
-    if not torch.backends.mkldnn.is_available():
-        pytest.skip("this torch has no oneDNN")
+    import platform
+
+    if not torch.backends.mkldnn.is_available() or platform.machine().lower() not in (
+        products.ONEDNN_MACHINES
+    ):
+        pytest.skip("this torch or processor has no oneDNN products")
     assert onednn_linear() is not None and onednn_products()
     a, w = _operands(9, 5, 4, seed=3)
     assert torch.allclose(onednn_linear()(a, w.t(), None, "none", [], ""), a @ w, atol=1e-5)
 
 
-def test_a_torch_without_onednn_falls_back(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("missing", ["onednn", "x86"])
+def test_a_torch_without_onednn_falls_back(monkeypatch: pytest.MonkeyPatch, missing: str) -> None:
+    """No oneDNN in this torch, or a processor it was not measured on (an ARM board)."""
+    import platform
+
     monkeypatch.setattr(products._State, "enabled", None)
     monkeypatch.setattr(products._State, "linear", None)
-    monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)
+    if missing == "onednn":
+        monkeypatch.setattr(torch.backends.mkldnn, "is_available", lambda: False)
+    else:
+        monkeypatch.setattr(platform, "machine", lambda: "aarch64")
     assert onednn_linear() is None and not onednn_products()
     assert not set_onednn_products(True) and not onednn_products()  # cannot be turned on
     a, w = _operands(6, 5, 4, seed=4)

@@ -15,15 +15,17 @@ full-size model, one forward each, one torch thread with two product workers) th
 forward took 0.88x the time of ``torch.mm`` with the padding and 1.21x without it.
 
 :func:`product` uses oneDNN for float32 CPU products large enough and not too thin
-(:func:`uses_onednn`) when this torch has it and it passes a small self-test on first
-use, and ``torch.mm`` otherwise (small or thin products, CUDA, other dtypes, other
-builds). The weight gradients of the backward passes (``x^T @ grad``, a long inner
-dimension) stay with ``torch.mm``, which ran them faster in most measured shapes.
+(:func:`uses_onednn`) when this torch has it, the processor is x86-64 and it passes a
+small self-test on first use, and ``torch.mm`` otherwise (small or thin products, CUDA,
+other dtypes, other builds and processors). The weight gradients of the backward passes
+(``x^T @ grad``, a long inner dimension) stay with ``torch.mm``, which ran them faster in
+most measured shapes.
 :func:`set_onednn_products` turns it off (the comparisons of the benchmarks).
 """
 
 from __future__ import annotations
 
+import platform
 from typing import Any
 
 import torch
@@ -37,9 +39,17 @@ class _State:
     linear: Any = None
 
 
+#: Processors on which oneDNN's products were measured faster (x86-64); elsewhere (ARM
+#: boards, for one) ``torch.mm`` stays the kernel until someone measures them.
+ONEDNN_MACHINES = ("x86_64", "amd64")
+
+
 def _probe() -> Any:
-    """oneDNN's linear operator when this torch has one that computes ``a @ w`` right."""
+    """oneDNN's linear operator when this torch has one that computes ``a @ w`` right, on
+    an x86-64 processor (:data:`ONEDNN_MACHINES`)."""
     try:
+        if platform.machine().lower() not in ONEDNN_MACHINES:
+            return None
         if not torch.backends.mkldnn.is_available():
             return None
         linear = torch.ops.mkldnn._linear_pointwise
