@@ -17,6 +17,7 @@ products in bfloat16 (the pairs repeat, so their kernels' set-up is paid once: s
     python benchmarks/bench_localize.py [--sizes 1e3,1e4,1e5] [--pairs 8] [--repeats 3]
                                         [--threads 2] [--preset tiny]
     python benchmarks/bench_localize.py --load 2 [--thread-counts 1,2] [--sizes 1e4]
+    python benchmarks/bench_localize.py --compare-products --pairs 64 --sizes 1e4
 
 The pairs are simulated with ``vinelpr.sim`` (``--preset``, default ``tiny``).
 
@@ -160,6 +161,12 @@ def main() -> None:
         help="float32 products through torch.mm instead of oneDNN (for comparison)",
     )
     parser.add_argument(
+        "--compare-products",
+        action="store_true",
+        help="oneDNN against torch.mm products in one process, alternated pair by pair, each "
+        "pair once per kernel (new row counts every pair, as on a robot)",
+    )
+    parser.add_argument(
         "--load", type=int, default=0, help="busy background processes (steadiness mode)"
     )
     parser.add_argument("--load-seconds", type=float, default=300.0, help="their time limit")
@@ -229,6 +236,9 @@ def main() -> None:
     if args.load > 0:
         steadiness(args, sizes[0], make_localizer, measure)
         return
+    if args.compare_products:
+        compare_products(make_localizer(sizes[0], args.threads), pairs, sizes[0])
+        return
     header = (
         f"{'map scans':>9}  {'p50 ms':>7}  {'p95 ms':>7}  {'x p95 of smallest':>17}  "
         + "  ".join(f"{name:>14}" for name in STAGES)
@@ -246,6 +256,46 @@ def main() -> None:
             f"{'yes' if p95 <= 50 else 'no':>7}"
         )
     print("stage columns: median ms per pair")
+
+
+def compare_products(localizer, pairs: list, size: int) -> None:
+    """Per-pair latency with oneDNN and with ``torch.mm`` products, alternated in one
+    process (the order swapped every pair), each pair localised once with each kernel."""
+    import statistics
+
+    from vinelpr.sparse import onednn_products, set_onednn_products
+
+    if not onednn_products():
+        print("this torch or processor has no oneDNN products: nothing to compare")
+        return
+    localizer.localize(*pairs[0])  # warm-up of everything but the pairs' row counts
+    stages: dict[str, dict[str, list[float]]] = {"onednn": {}, "mm": {}}
+    previous = onednn_products()
+    try:
+        for j, (livox, velodyne) in enumerate(pairs[1:]):
+            for kernel in ("onednn", "mm") if j % 2 else ("mm", "onednn"):
+                set_onednn_products(kernel == "onednn")
+                latency = localizer.localize(livox, velodyne).latency
+                for name in ("forward", "total"):
+                    stages[kernel].setdefault(name, []).append(getattr(latency, name))
+    finally:
+        set_onednn_products(previous)
+    print(f"map of {size} scans; {len(pairs) - 1} distinct pairs, each once per kernel")
+    columns = ("forward p50", "forward p95", "total p50", "total p95")
+    print(f"{'products':>8}  " + "  ".join(f"{name:>11}" for name in columns))
+    for kernel, found in stages.items():
+        forward, total = found["forward"], found["total"]
+        values = (
+            statistics.median(forward),
+            np.percentile(forward, 95),
+            statistics.median(total),
+            np.percentile(total, 95),
+        )
+        print(f"{kernel:>8}  " + "  ".join(f"{value:>11.1f}" for value in values))
+    ratios = [
+        a / b for a, b in zip(stages["onednn"]["forward"], stages["mm"]["forward"], strict=True)
+    ]
+    print(f"oneDNN / torch.mm forward, median over the pairs: {statistics.median(ratios):.3f}x")
 
 
 def steadiness(args: argparse.Namespace, size: int, make_localizer, measure) -> None:
