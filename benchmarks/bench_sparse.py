@@ -58,7 +58,7 @@ from vinelpr.sparse import (
     kernel_offsets,
     sparse_quantize,
 )
-from vinelpr.sparse.products import onednn_linear, set_onednn_products
+from vinelpr.sparse.products import onednn_linear, onednn_mm, set_onednn_products
 from vinelpr.sparse.workers import run_split, set_product_workers
 
 SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
@@ -563,13 +563,12 @@ def products_runner(
     ]
 
     work = sum(m * k * n for m, k, n in products)
-    linear = onednn_linear() if kernel == "onednn" else None
 
     def multiply(items: Sequence[int]) -> None:
         for i in items:
             a, b, dst = operands[i]
-            if linear is not None:
-                linear(a, b.t(), None, "none", [], "")
+            if kernel == "onednn":
+                onednn_mm(a, b, padded=False)
             else:
                 torch.mm(a, b, out=dst)
 
@@ -798,15 +797,15 @@ def dense_matmul_rate(threads: int, repeats: int, device: str = "cpu") -> float:
     ``repeats``): an upper bound for any product."""
     configure(threads)
     best = 0.0
-    linear = onednn_linear() if device == "cpu" else None
+    onednn = device == "cpu" and onednn_linear() is not None
     gen = torch.Generator().manual_seed(0)
     for m, k, n in ((4096, 512, 512), (2048, 1024, 1024), (2058, 864, 128)):
         a = torch.randn(m, k, generator=gen).to(device)
         b = torch.randn(k, n, generator=gen).to(device)
         out = torch.empty(m, n, device=device)
         runs = [lambda a=a, b=b, out=out: torch.mm(a, b, out=out)]
-        if linear is not None:
-            runs.append(lambda a=a, b=b: linear(a, b.t(), None, "none", [], ""))
+        if onednn:
+            runs.append(lambda a=a, b=b: onednn_mm(a, b, padded=False))
         for run in runs:
             best = max(best, 2 * m * k * n / median_ms(run, repeats, device) / 1e6)
     return best

@@ -8,6 +8,7 @@ import torch
 from vinelpr.sparse import products
 from vinelpr.sparse.products import (
     onednn_linear,
+    onednn_mm,
     onednn_products,
     product,
     set_onednn_products,
@@ -78,7 +79,7 @@ def test_onednn_is_used_when_this_torch_has_it() -> None:
         pytest.skip("this torch or processor has no oneDNN products")
     assert onednn_linear() is not None and onednn_products()
     a, w = _operands(9, 5, 4, seed=3)
-    assert torch.allclose(onednn_linear()(a, w.t(), None, "none", [], ""), a @ w, atol=1e-5)
+    assert torch.allclose(onednn_mm(a, w, padded=False), a @ w, atol=1e-5)
 
 
 @pytest.mark.parametrize("missing", ["onednn", "x86"])
@@ -110,7 +111,6 @@ def test_onednn_products_run_on_a_few_padded_row_counts_without_changing_a_bit()
     ]  # fmt: skip
     sizes = {padded_rows(m) for m in range(1025, 2049)}  # one octave
     assert len(sizes) == 8 and all(padded_rows(m) - m < m / 8 for m in range(17, 5000))
-    linear = onednn_linear()
     for m, k, n in ((13, 256, 1024), (1077, 32, 128), (2058, 125, 32)):
         a, w = _operands(m, k, n, seed=6)
-        assert torch.equal(product(a, w), linear(a, w.t(), None, "none", [], ""))
+        assert torch.equal(product(a, w), onednn_mm(a, w, padded=False))

@@ -53,7 +53,7 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
-from vinelpr.sparse.products import product, uses_onednn
+from vinelpr.sparse.products import onednn_mm, product, takes_onednn
 from vinelpr.sparse.workers import product_workers, run_split, sharing, splits
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
@@ -112,12 +112,12 @@ def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None, rows: int | None
     operands run on rows padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
     if a.dtype == torch.float32:
         return _product_into(out, a, b, rows)
-    rows = a.shape[0]
-    pad = -rows % PRODUCT_ROW_BUCKET
+    m = a.shape[0]
+    pad = -m % PRODUCT_ROW_BUCKET
     if a.dtype == torch.float64 or pad == 0 or a.device.type != "cpu":
         return torch.mm(a, b, out=out)
     padded = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
-    result = torch.mm(padded, b)[:rows]
+    result = torch.mm(padded, b)[:m]
     return result if out is None else out.copy_(result)
 
 
@@ -126,16 +126,16 @@ def _product_into(out: Tensor | None, a: Tensor, b: Tensor, rows: int | None = N
     given (``torch.mm`` straight into it when that is the kernel)."""
     if out is None:
         return product(a, b, rows)
-    if a.device.type == "cpu" and uses_onednn(a.shape[0] if rows is None else rows, *b.shape):
-        return out.copy_(product(a, b, rows))
+    if takes_onednn(a, b.shape[1], rows):
+        return out.copy_(onednn_mm(a, b))
     return torch.mm(a, b, out=out)
 
 
 def _add_product(out: Tensor, a: Tensor, b: Tensor, rows: int | None = None) -> Tensor:
     """``out += a @ b`` (:func:`~vinelpr.sparse.products.product`; ``addmm_`` when that is
     ``torch.mm``)."""
-    if a.device.type == "cpu" and uses_onednn(a.shape[0] if rows is None else rows, *b.shape):
-        return out.add_(product(a, b, rows))
+    if takes_onednn(a, b.shape[1], rows):
+        return out.add_(onednn_mm(a, b))
     return out.addmm_(a, b)
 
 
@@ -754,7 +754,9 @@ class SlotConvTranspose(Function):
         kv, c_in, c_out = weight.shape
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
-        if x.dtype == weight.dtype and not _one_product(x, pmap.n_coarse, c_in, kv * c_out):
+        # oneDNN: one product of every child offset, faster despite the weight's reshuffled
+        # copy; torch.mm: one batched product, without a copy of the weight
+        if x.dtype == weight.dtype and not takes_onednn(x, kv * c_out):
             x = x.contiguous()
             y = torch.bmm(x.expand(kv, *x.shape), weight).view(-1, c_out)  # (K * n_coarse)
             rows = pmap.kidx * pmap.n_coarse + pmap.coarse_idx
@@ -777,13 +779,6 @@ class SlotConvTranspose(Function):
         if ctx.needs_input_grad[1]:
             gw = torch.mm(x.t(), g_buf).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
         return gx, gw, None
-
-
-def _one_product(x: Tensor, rows: int, inner: int, columns: int) -> bool:
-    """Whether a transposed slot convolution multiplies all child offsets in one product
-    (oneDNN on the CPU in float32: faster than the batched product despite the weight's
-    reshuffled copy); otherwise one batched product without a copy of the weight."""
-    return x.device.type == "cpu" and x.dtype == torch.float32 and uses_onednn(rows, inner, columns)
 
 
 def conv_slots(x: Tensor, weight: Tensor, pmap: ParentMap, transposed: bool = False) -> Tensor:

@@ -31,7 +31,15 @@ from typing import Any
 import torch
 from torch import Tensor
 
-__all__ = ["onednn_linear", "onednn_products", "product", "set_onednn_products", "uses_onednn"]
+__all__ = [
+    "onednn_linear",
+    "onednn_mm",
+    "onednn_products",
+    "product",
+    "set_onednn_products",
+    "takes_onednn",
+    "uses_onednn",
+]
 
 
 class _State:
@@ -65,8 +73,8 @@ def _probe() -> Any:
 
 
 def onednn_linear() -> Any:
-    """oneDNN's linear operator, ``linear(a, w.t(), None, "none", [], "") == a @ w``, or
-    None when this torch lacks it (probed once)."""
+    """oneDNN's linear operator (:func:`onednn_mm` calls it), or None when this torch
+    lacks it (probed once)."""
     if _State.enabled is None:
         _State.linear = _probe()
         _State.enabled = _State.linear is not None
@@ -122,23 +130,35 @@ def uses_onednn(rows: int, inner: int, columns: int) -> bool:
     )
 
 
-def product(a: Tensor, w: Tensor, rows: int | None = None) -> Tensor:
-    """``a @ w`` as a new tensor: oneDNN for float32 CPU operands of :func:`uses_onednn`
-    sizes (see the module docstring), ``torch.mm`` otherwise. ``rows`` are the rows of
-    the whole product when ``a`` holds a part of them (a block, a half), so that every
+def takes_onednn(a: Tensor, columns: int, rows: int | None = None) -> bool:
+    """Whether :func:`product` runs ``a @ w`` (``w``: ``columns`` wide, ``a``'s dtype)
+    through oneDNN: float32 CPU rows of :func:`uses_onednn` sizes. ``rows`` are the rows
+    of the whole product when ``a`` holds a part of them (a block, a half), so that every
     part takes the kernel of the whole and the result keeps its bits however it is
     split."""
-    if (
+    return (
         a.dtype == torch.float32
-        and w.dtype == torch.float32
         and a.device.type == "cpu"
         and a.shape[0] > 0
-        and uses_onednn(a.shape[0] if rows is None else rows, a.shape[1], w.shape[1])
-    ):
-        m = a.shape[0]
-        pad = padded_rows(m) - m
-        if pad:
-            a = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
-        result = _State.linear(a, w.t(), None, "none", [], "")
-        return result[:m] if pad else result
+        and uses_onednn(a.shape[0] if rows is None else rows, a.shape[1], columns)
+    )
+
+
+def onednn_mm(a: Tensor, w: Tensor, padded: bool = True) -> Tensor:
+    """``a @ w`` as a new tensor through oneDNN's linear primitive whatever the sizes (it
+    must be there: :func:`onednn_linear`), on rows zero-padded to :func:`padded_rows`
+    unless ``padded`` is False (the bare kernel, as the benchmarks time it)."""
+    m = a.shape[0]
+    pad = padded_rows(m) - m if padded else 0
+    if pad:
+        a = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
+    result = _State.linear(a, w.t(), None, "none", [], "")
+    return result[:m] if pad else result
+
+
+def product(a: Tensor, w: Tensor, rows: int | None = None) -> Tensor:
+    """``a @ w`` as a new tensor: oneDNN where :func:`takes_onednn` says so (see the
+    module docstring), ``torch.mm`` otherwise; ``rows`` as there."""
+    if w.dtype == torch.float32 and takes_onednn(a, w.shape[1], rows):
+        return onednn_mm(a, w)
     return torch.mm(a, w)
