@@ -114,3 +114,59 @@ def test_onednn_products_run_on_a_few_padded_row_counts_without_changing_a_bit()
     for m, k, n in ((13, 256, 1024), (1077, 32, 128), (2058, 125, 32)):
         a, w = _operands(m, k, n, seed=6)
         assert torch.equal(product(a, w), onednn_mm(a, w, padded=False))
+
+
+def test_rows_of_a_larger_buffer_pad_with_their_neighbours_bit_for_bit() -> None:
+    """onednn_rows multiplies a padded window of the buffer around the rows (forwards, or
+    backwards at the buffer's end) instead of copying them next to zero rows: the rows
+    come out bit for bit as the zero-padded product's, whatever the neighbours hold
+    (NaN included), and a buffer without room falls back to the copy."""
+    if not onednn_products():
+        pytest.skip("this torch has no oneDNN")
+    from vinelpr.sparse.products import onednn_linear, onednn_rows, padded_rows
+
+    calls: list[tuple[int, int]] = []
+    linear = onednn_linear()
+
+    def counting(a: torch.Tensor, *args: object) -> torch.Tensor:
+        calls.append((a.shape[0], a.data_ptr()))
+        return linear(a, *args)
+
+    for m, k, n in ((13, 256, 1024), (1077, 32, 128), (150, 96, 40)):
+        rows_and_more, w = _operands(m + 300, k, n, seed=7)
+        for start in (0, 5, 300):  # the last start pads backwards
+            stop = start + m
+            buf = torch.full_like(rows_and_more, float("nan"))  # neighbours: NaN
+            buf[start:stop] = rows_and_more[start:stop]
+            expected = onednn_mm(buf[start:stop].clone(), w)
+            products._State.linear = counting
+            try:
+                got = onednn_rows(buf, start, stop, w)
+            finally:
+                products._State.linear = linear
+            assert torch.equal(got, expected) and got.shape == (m, n)
+            assert not bool(got.isnan().any())
+            rows, pointer = calls[-1]
+            assert rows == padded_rows(m)  # a window of the buffer, not a copy
+            first = (pointer - buf.data_ptr()) // (k * buf.element_size())
+            assert 0 <= first <= start and first + rows >= stop
+        whole = onednn_rows(rows_and_more[:m], 0, m, w)  # no room around the rows: a copy
+        assert torch.equal(whole, onednn_mm(rows_and_more[:m], w))
+
+
+def test_engine_scratch_rows_keep_the_products_bits() -> None:
+    """The convolutions gather rows into scratch buffers with room for the row padding;
+    the rows after the gathered ones are zeroed before a product reads them (they may hold
+    NaN), and the product of the gathered rows has the bits of theirs alone."""
+    from vinelpr.sparse.functional import _clear_padding, _product_scratch, forward_rows
+
+    x = torch.randn(40, 8)
+    buf = _product_scratch(x, 100, 64)
+    assert buf.shape[0] >= 100 and buf.shape[1] == 64
+    buf.fill_(float("nan"))
+    rows = torch.randn(37, 64)
+    buf[:37] = rows
+    _clear_padding(buf, 37)
+    assert not bool(buf[: min(buf.shape[0], products.padded_rows(37))].isnan().any())
+    w = torch.randn(64, 1024)
+    assert torch.equal(forward_rows(buf, 0, 37, w), product(rows, w))

@@ -39,7 +39,9 @@ Weights are (K, C_in, C_out). The backward passes are hand-written and memory-le
 the input features and the weight are saved. Results do not depend on thread scheduling
 or on atomics: on CUDA every scatter writes each row at most once per call, and the
 joined CPU scatter adds colliding rows in index order. Scratch buffers are allocated
-once per call and reused block by block.
+once per call and reused block by block; on CPUs they have room for the row padding of
+the float32 products (:func:`~vinelpr.sparse.products.onednn_rows`), so gathered rows
+are multiplied where they lie.
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
-from vinelpr.sparse.products import onednn_mm, product, takes_onednn
+from vinelpr.sparse.products import onednn_rows, padded_rows, product, takes_onednn
 from vinelpr.sparse.workers import product_workers, run_split, sharing, splits
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
@@ -111,7 +113,7 @@ def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None, rows: int | None
     :func:`~vinelpr.sparse.products.product`, ``rows`` as there); reduced-precision
     operands run on rows padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
     if a.dtype == torch.float32:
-        return _product_into(out, a, b, rows)
+        return _product_into(out, a, 0, a.shape[0], b, rows)
     m = a.shape[0]
     pad = -m % PRODUCT_ROW_BUCKET
     if a.dtype == torch.float64 or pad == 0 or a.device.type != "cpu":
@@ -121,22 +123,61 @@ def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None, rows: int | None
     return result if out is None else out.copy_(result)
 
 
-def _product_into(out: Tensor | None, a: Tensor, b: Tensor, rows: int | None = None) -> Tensor:
-    """``a @ b`` (:func:`~vinelpr.sparse.products.product`) written into ``out`` when
-    given (``torch.mm`` straight into it when that is the kernel)."""
-    if out is None:
-        return product(a, b, rows)
-    if takes_onednn(a, b.shape[1], rows):
-        return out.copy_(onednn_mm(a, b))
-    return torch.mm(a, b, out=out)
+def forward_rows(
+    source: Tensor,
+    start: int,
+    stop: int,
+    b: Tensor,
+    out: Tensor | None = None,
+    rows: int | None = None,
+) -> Tensor:
+    """``source[start:stop] @ b`` as :func:`forward_mm` computes it; float32 products pad
+    their rows with the neighbouring rows of ``source`` where it has them
+    (:func:`~vinelpr.sparse.products.onednn_rows`)."""
+    if source.dtype == torch.float32:
+        return _product_into(out, source, start, stop, b, rows)
+    return forward_mm(source[start:stop], b, out, rows)
 
 
-def _add_product(out: Tensor, a: Tensor, b: Tensor, rows: int | None = None) -> Tensor:
-    """``out += a @ b`` (:func:`~vinelpr.sparse.products.product`; ``addmm_`` when that is
-    ``torch.mm``)."""
-    if takes_onednn(a, b.shape[1], rows):
-        return out.add_(onednn_mm(a, b))
-    return out.addmm_(a, b)
+def _product_into(
+    out: Tensor | None, source: Tensor, start: int, stop: int, b: Tensor, rows: int | None = None
+) -> Tensor:
+    """``source[start:stop] @ b`` as :func:`~vinelpr.sparse.products.product` computes it,
+    its row padding read from ``source`` where it has the rows
+    (:func:`~vinelpr.sparse.products.onednn_rows`), written into ``out`` when given
+    (``torch.mm`` straight into it when that is the kernel); ``rows`` as there."""
+    if takes_onednn(source, b.shape[1], stop - start if rows is None else rows):
+        result = onednn_rows(source, start, stop, b)
+        return result if out is None else out.copy_(result)
+    return torch.mm(source[start:stop], b, out=out)
+
+
+def _add_product(
+    out: Tensor, source: Tensor, start: int, stop: int, b: Tensor, rows: int | None = None
+) -> Tensor:
+    """``out += source[start:stop] @ b`` (as :func:`_product_into`; ``addmm_`` when the
+    kernel is ``torch.mm``)."""
+    if takes_onednn(source, b.shape[1], stop - start if rows is None else rows):
+        return out.add_(onednn_rows(source, start, stop, b))
+    return out.addmm_(source[start:stop], b)
+
+
+def _product_scratch(x: Tensor, rows: int, width: int) -> Tensor:
+    """A scratch buffer for up to ``rows`` rows of ``width`` to multiply, with room for
+    the row padding of float32 CPU products (:func:`~vinelpr.sparse.products.padded_rows`
+    rows; see :func:`_clear_padding`)."""
+    if x.dtype == torch.float32 and x.device.type == "cpu":
+        rows = padded_rows(rows)
+    return x.new_empty((rows, width))
+
+
+def _clear_padding(buf: Tensor, rows: int) -> None:
+    """Zero the rows after the first ``rows`` of a :func:`_product_scratch` buffer that a
+    padded product of them reads (they may hold no numbers yet; their results are
+    dropped)."""
+    end = min(padded_rows(rows), buf.shape[0])
+    if end > rows and buf.dtype == torch.float32:
+        buf[rows:end].zero_()
 
 
 def _accumulate(out: Tensor, products: Tensor) -> Tensor:
@@ -258,14 +299,15 @@ def _pairs_forward_joined(
     in_idx, out_idx, bounds = sides.joined(tuple(offsets))
     n = in_idx.numel()
     g = _gather(x, in_idx, x.new_empty((n, c_in)))
-    y = x.new_empty((n, c_out))
+    # each offset's rows are padded with its neighbours' (no copy), its products joined
+    results: list[Tensor] = [g] * len(offsets)
 
     def products(items: Sequence[int]) -> None:
         for j in items:
-            s, e = bounds[j], bounds[j + 1]
-            forward_mm(g[s:e], weight[offsets[j]], out=y[s:e])
+            results[j] = forward_rows(g, bounds[j], bounds[j + 1], weight[offsets[j]])
 
     run_split(products, range(len(offsets)), n * c_in * c_out)
+    y = results[0] if len(results) == 1 else torch.cat(results)
     out.index_add_(0, out_idx, _accumulate(out, y))
 
 
@@ -288,7 +330,7 @@ def _pairs_backward_joined(
     for j, k in enumerate(offsets):
         s, e = bounds[j], bounds[j + 1]
         if yx is not None:
-            _product_into(yx[s:e], go[s:e], weight[k].t())
+            _product_into(yx[s:e], go, s, e, weight[k].t())
         if gw is not None and xi is not None:
             _add_weight_grad(gw, done, k, xi[s:e], go[s:e])
     if gx is not None and yx is not None:
@@ -308,15 +350,16 @@ def _pairs_forward(
     groups, longest = _pair_slices(sides, offsets, sides.out_side, rows, halves)
 
     def blocks(items: Sequence[int]) -> None:
-        gbuf = x.new_empty((longest, c_in))  # scratch buffers per thread
+        gbuf = _product_scratch(x, longest, c_in)  # scratch buffers per thread
         # float32 products come back as new tensors (oneDNN): no product buffer
         ybuf = None if x.dtype == torch.float32 else x.new_empty((longest, c_out))
         for j in items:
             for k, i, o in groups[j]:
                 n = i.numel()
-                g = _gather(x, i, gbuf[:n])
+                _gather(x, i, gbuf[:n])
+                _clear_padding(gbuf, n)
                 rows = sides.kmap.counts[k]  # the kernel of the offset's whole product
-                y = forward_mm(g, weight[k], out=None if ybuf is None else ybuf[:n], rows=rows)
+                y = forward_rows(gbuf, 0, n, weight[k], None if ybuf is None else ybuf[:n], rows)
                 out.index_add_(0, o, _accumulate(out, y))
 
     # groups of distinct blocks write distinct output rows (one group when unordered) and
@@ -342,13 +385,16 @@ def _pairs_backward(
     rows = _pair_rows(c_out, x)
     groups, longest = _pair_slices(sides, offsets, sides.in_side, rows)
     slices = [sl for group in groups for sl in group]
-    gobuf = x.new_empty((longest, c_out))
+    gobuf = _product_scratch(x, longest, c_out)
     xbuf = x.new_empty((longest, c_in))
     for k, i, o in slices:
         n = i.numel()
         go = _gather(grad, o, gobuf[:n])
         if gx is not None:
-            gx.index_add_(0, i, product(go, weight[k].t(), sides.kmap.counts[k]))
+            _clear_padding(gobuf, n)
+            gx.index_add_(
+                0, i, _product_into(None, gobuf, 0, n, weight[k].t(), sides.kmap.counts[k])
+            )
         if gw is not None:
             _add_weight_grad(gw, done, k, _gather(x, i, xbuf[:n]), go)
 
@@ -404,26 +450,29 @@ def _gather_forward(
     rows = _block_rows(m * c_in * x.element_size(), n_out, x.device)
     starts = range(0, n_out, rows)
     if out is None and len(starts) == 1:  # one block: its product is the outputs
-        cols = _gather(source, index(0, n_out), x.new_empty((n_out * m, c_in)))
-        return _accumulate_as(forward_mm(cols.view(n_out, m * c_in), w), dtype)
+        cols = _product_scratch(x, n_out, m * c_in)
+        _gather(source, index(0, n_out), cols.view(-1, c_in)[: n_out * m])
+        _clear_padding(cols, n_out)
+        return _accumulate_as(forward_rows(cols, 0, n_out, w), dtype)
     target = x.new_empty((n_out, c_out), dtype=dtype) if out is None else out
 
     def blocks(items: Sequence[int]) -> None:
-        buf = x.new_empty((rows * m, c_in))  # one scratch buffer per thread
+        buf = _product_scratch(x, rows, m * c_in)  # one scratch buffer per thread
+        flat = buf.view(-1, c_in)
         for s in items:
             e = min(n_out, s + rows)
-            cols = _gather(source, index(s, e), buf[: (e - s) * m])
-            cols2d = cols.view(e - s, m * c_in)
-            if cols2d.dtype != target.dtype:  # reduced-precision products
-                products = forward_mm(cols2d, w, rows=n_out)
+            _gather(source, index(s, e), flat[: (e - s) * m])
+            _clear_padding(buf, e - s)
+            if buf.dtype != target.dtype:  # reduced-precision products
+                products = forward_rows(buf, 0, e - s, w, rows=n_out)
                 if out is None:
                     target[s:e].copy_(products)
                 else:
                     target[s:e].add_(products)
             elif out is None:
-                forward_mm(cols2d, w, out=target[s:e], rows=n_out)
+                forward_rows(buf, 0, e - s, w, target[s:e], n_out)
             else:
-                _add_product(target[s:e], cols2d, w, n_out)
+                _add_product(target[s:e], buf, 0, e - s, w, n_out)
 
     run_split(blocks, starts, n_out * m * c_in * c_out)
     return target
@@ -447,8 +496,8 @@ def _halved_product(x: Tensor, weight: Tensor, dtype: torch.dtype) -> Tensor:
 
     def products(items: Sequence[int]) -> None:
         for j in items:
-            s, e = halves[j]
-            out[s:e].copy_(forward_mm(x[s:e], weight, rows=n))
+            s, e = halves[j]  # each half padded with rows of the other (no copy)
+            out[s:e].copy_(forward_rows(x, s, e, weight, rows=n))
 
     run_split(products, range(2), work)
     return out
@@ -513,24 +562,25 @@ def _gather_backward(
     gp = _padded(grad)
     n_in = sides.n_in
     rows = _block_rows(m * c_out * x.element_size(), n_in, x.device)
-    buf = x.new_empty((rows * m, c_out))
     if n_in <= rows:  # one block: per-offset products, no reshuffled copy of the weight
-        g = _gather(gp, table, buf[: n_in * m]).view(n_in, m, c_out)
+        g = _gather(gp, table, x.new_empty((n_in * m, c_out))).view(n_in, m, c_out)
         for j, k in enumerate(plan):
             if gx is not None:
-                _add_product(gx, g[:, j], weight[k].t())
+                _add_product(gx, g[:, j], 0, n_in, weight[k].t())
             if gw is not None:
                 torch.mm(x.t(), g[:, j], out=gw[k])
         return
     w_t = _weights(weight, plan).transpose(1, 2).reshape(m * c_out, c_in)  # block j: W^T
     acc = x.new_zeros((c_in, m * c_out)) if gw is not None else None
+    blocks = _product_scratch(x, rows, m * c_out)
     for s in range(0, n_in, rows):
         e = min(n_in, s + rows)
-        g = _gather(gp, table[s * m : e * m], buf[: (e - s) * m]).view(e - s, m * c_out)
+        _gather(gp, table[s * m : e * m], blocks.view(-1, c_out)[: (e - s) * m])
         if gx is not None:
-            _add_product(gx[s:e], g, w_t, n_in)
+            _clear_padding(blocks, e - s)
+            _add_product(gx[s:e], blocks, 0, e - s, w_t, n_in)
         if acc is not None:
-            acc.addmm_(x[s:e].t(), g)
+            acc.addmm_(x[s:e].t(), blocks[: e - s])
     if gw is not None and acc is not None:
         gw[list(plan)] = acc.view(c_in, m, c_out).permute(1, 0, 2)
 
@@ -698,9 +748,17 @@ def pointwise_product(x: Tensor, w: Tensor) -> Tensor:
 
 def _slot_fill(x: Tensor, pmap: ParentMap) -> Tensor:
     """(n_coarse * K, C) buffer with fine voxel features written to their slots."""
-    buf = x.new_zeros((pmap.n_coarse * pmap.kernel_volume, x.shape[1]))
+    return _slot_rows(x, pmap)[: pmap.n_coarse].view(-1, x.shape[1])
+
+
+def _slot_rows(x: Tensor, pmap: ParentMap) -> Tensor:
+    """:func:`_slot_fill`'s buffer as (rows, K * C) rows of parents, with zero rows after
+    the ``n_coarse`` parents for the row padding of products (:func:`_product_scratch`)."""
+    kv, c = pmap.kernel_volume, x.shape[1]
+    rows = _product_scratch(x, pmap.n_coarse, kv * c).zero_()
     src = x if pmap.fine_idx is None else x.index_select(0, pmap.fine_idx)
-    return buf.index_copy_(0, pmap.slot, src)
+    rows.view(-1, c).index_copy_(0, pmap.slot, src)
+    return rows
 
 
 def _slot_read(buf: Tensor, pmap: ParentMap) -> Tensor:
@@ -726,8 +784,8 @@ class SlotConv(Function):
         kv, c_in, c_out = weight.shape
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
-        buf = _slot_fill(product_input(x, weight), pmap).view(pmap.n_coarse, kv * c_in)
-        return _accumulate(x, forward_mm(buf, weight.reshape(kv * c_in, c_out)))
+        buf = _slot_rows(product_input(x, weight), pmap)
+        return _accumulate(x, forward_rows(buf, 0, pmap.n_coarse, weight.reshape(kv * c_in, c_out)))
 
     @staticmethod
     @once_differentiable
@@ -771,13 +829,14 @@ class SlotConvTranspose(Function):
         x, weight = ctx.saved_tensors
         pmap: ParentMap = ctx.pmap
         kv, c_in, c_out = weight.shape
-        g_buf = _slot_fill(grad.contiguous(), pmap).view(pmap.n_coarse, kv * c_out)
+        n = pmap.n_coarse
+        g_rows = _slot_rows(grad.contiguous(), pmap)
         gx = gw = None
         if ctx.needs_input_grad[0]:
             w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
-            gx = product(g_buf, w.t())
+            gx = _product_into(None, g_rows, 0, n, w.t())
         if ctx.needs_input_grad[1]:
-            gw = torch.mm(x.t(), g_buf).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
+            gw = torch.mm(x.t(), g_rows[:n]).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
         return gx, gw, None
 
 

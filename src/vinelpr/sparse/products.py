@@ -13,6 +13,9 @@ few sizes (:func:`padded_rows`): it sets up a kernel for every new row count (ab
 0.5 ms), and every scan brings new ones. On 76 distinct scans of the demo site (the
 full-size model, one forward each, one torch thread with two product workers) the
 forward took 0.88x the time of ``torch.mm`` with the padding and 1.21x without it.
+Where the rows to multiply lie in a larger buffer (the gathered rows of every offset, the
+halves of a product, scratch buffers with room), :func:`onednn_rows` pads them with their
+neighbouring rows instead of copying them next to zero rows: the same bits, no copy.
 
 :func:`product` uses oneDNN for float32 CPU products large enough and not too thin
 (:func:`uses_onednn`) when this torch has it, the processor is x86-64 and it passes a
@@ -35,6 +38,7 @@ __all__ = [
     "onednn_linear",
     "onednn_mm",
     "onednn_products",
+    "onednn_rows",
     "product",
     "set_onednn_products",
     "takes_onednn",
@@ -162,3 +166,19 @@ def product(a: Tensor, w: Tensor, rows: int | None = None) -> Tensor:
     if w.dtype == torch.float32 and takes_onednn(a, w.shape[1], rows):
         return onednn_mm(a, w)
     return torch.mm(a, w)
+
+
+def onednn_rows(source: Tensor, start: int, stop: int, w: Tensor) -> Tensor:
+    """``source[start:stop] @ w`` through :func:`onednn_mm`'s padded kernel, without the
+    copy of the row padding where ``source`` (contiguous) has the rows: oneDNN then
+    multiplies a window of :func:`padded_rows` rows of ``source`` around them and this
+    returns their rows of it. A product's rows do not depend on the other rows (tested),
+    so neighbouring rows pad as zero rows would, bit for bit; their results are dropped."""
+    m = stop - start
+    size = padded_rows(m)
+    available = source.shape[0]
+    if size > available or not source.is_contiguous():
+        return onednn_mm(source[start:stop], w)
+    first = min(start, available - size)
+    result = _State.linear(source[first : first + size], w.t(), None, "none", [], "")
+    return result[start - first : stop - first]
