@@ -53,6 +53,23 @@ def test_kernel_offsets_order_and_centring() -> None:
         kernel_offsets(0)
 
 
+def test_joined_pairs_are_the_pairs_of_their_offsets_one_after_another() -> None:
+    """Ascending offsets (runs of adjacent offsets, gaps across the identity, one, none)
+    and offsets in any order give the concatenation of pairs(k)."""
+    coords = random_coords(3, (70, 40), extent=3)
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    ident = kmap.identity_offset
+    every = tuple(k for k in range(27) if k != ident)
+    for offsets in (every, (0, 1, 2, 5, 6, 20), (4,), (), (26, 3, 9)):
+        a, b, bounds = kmap.joined_pairs(offsets)
+        parts = [p for p in map(kmap.pairs, offsets) if p is not None]
+        expected_a, expected_b = [p[0] for p in parts], [p[1] for p in parts]
+        empty = torch.empty(0, dtype=torch.long)
+        assert torch.equal(a, torch.cat([empty, *expected_a]))
+        assert torch.equal(b, torch.cat([empty, *expected_b]))
+        assert bounds == [0, *itertools.accumulate(kmap.counts[k] for k in offsets)]
+
+
 @pytest.mark.parametrize("k", [1, 3, 5])
 @pytest.mark.parametrize("unit", [1, 4])
 @pytest.mark.parametrize("dense_limit", [0, 1 << 24])

@@ -141,6 +141,14 @@ class DenseLookup:
         return (self.b_keys[start:stop].unsqueeze(1) + self.deltas.unsqueeze(0)).view(-1)
 
 
+def _joined_runs(flat: Tensor, runs: list[list[int]]) -> Tensor:
+    """The positions ``start:stop`` of every run of ``flat`` one after another (a view for
+    one run)."""
+    if len(runs) == 1:
+        return flat[runs[0][0] : runs[0][1]]
+    return torch.cat([flat[:0], *(flat[s:e] for s, e in runs)])
+
+
 class KernelMap:
     """Neighbours per kernel offset: ``coord_A[a] = coord_B[b] + offsets[k] * unit``.
 
@@ -264,12 +272,16 @@ class KernelMap:
             counts = self.counts
             bounds = [0, *itertools.accumulate(counts[k] for k in offsets)]
             if all(x < y for x, y in itertools.pairwise(offsets)):
-                # the flat pairs are offset-major: a mask over their offsets keeps the order
-                k_idx, a_idx, b_idx = self._flat
-                keep = torch.zeros(self.kernel_volume, dtype=torch.bool, device=self.device)
-                keep[list(offsets)] = True
-                mask = keep.index_select(0, k_idx)
-                a, b = a_idx[mask], b_idx[mask]
+                # the flat pairs are offset-major: runs of adjacent offsets are slices
+                _, a_idx, b_idx = self._flat
+                starts = [0, *itertools.accumulate(counts)]
+                runs: list[list[int]] = []
+                for k in offsets:
+                    if runs and runs[-1][1] == starts[k]:
+                        runs[-1][1] = starts[k + 1]
+                    else:
+                        runs.append([starts[k], starts[k + 1]])
+                a, b = _joined_runs(a_idx, runs), _joined_runs(b_idx, runs)
             else:
                 none = torch.empty(0, dtype=torch.long, device=self.device)
                 pairs = [self._pairs[k] for k in offsets]
