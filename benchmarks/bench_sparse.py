@@ -60,6 +60,7 @@ from vinelpr.sparse import (
 )
 from vinelpr.sparse.products import onednn_linear, onednn_mm, set_onednn_products
 from vinelpr.sparse.workers import run_split, set_product_workers
+from vinelpr.system import keep_freed_memory
 
 SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
 LAYERS = [(32, 32, 3), (32, 128, 3), (128, 32, 3), (1, 32, 5)]
@@ -921,6 +922,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--device", default="cpu", help="device of the network figures (cuda needs --network-only)"
     )
+    parser.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
+        "vinelpr command does: vinelpr.system.keep_freed_memory)",
+    )
     args = parser.parse_args(argv)
     if args.device != "cpu" and not args.network_only:
         parser.error("--device other than cpu measures the network only: add --network-only")
@@ -929,10 +936,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.network_only:
         sizes = {}
     threads_before = torch.get_num_threads()
+    kept = not args.default_malloc and keep_freed_memory()
     print(
         f"torch {torch.__version__}, {os.cpu_count()} CPUs, load average "
         f"{', '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min); "
-        f"medians of {repeats} interleaved rounds ({args.repeats_large} at 80k); times in ms"
+        f"medians of {repeats} interleaved rounds ({args.repeats_large} at 80k); times in ms; "
+        + ("malloc keeps freed memory (as the vinelpr command)" if kept else "malloc's defaults")
     )
     sp, why = load_spconv()
     if sp is None:

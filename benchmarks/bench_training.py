@@ -67,11 +67,13 @@ def measure(args: dict) -> dict:
 
     from vinelpr.datasets import load_dataset, training_pairs
     from vinelpr.models import batch_to, build_model, collate_inputs
+    from vinelpr.system import keep_freed_memory
     from vinelpr.training import AugmentConfig, Augmenter, PairMasks, compute_gradients
     from vinelpr.training.config import LossConfig
     from vinelpr.training.data import CloudStore, input_from_normalized
     from vinelpr.training.runner import build_training_loss
 
+    kept = not args["default_malloc"] and keep_freed_memory()
     torch.set_num_threads(args["threads"])
     torch.manual_seed(0)
     device = torch.device(args["device"])
@@ -122,9 +124,11 @@ def measure(args: dict) -> dict:
     else:
         base = _peak_rss_mb()
     step(0)  # warm-up
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     start = time.perf_counter()
     for number in range(1, args["steps"] + 1):
         step(number)
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
     if device.type == "cuda":
         torch.cuda.synchronize()
         peak = torch.cuda.max_memory_allocated(device) / 2**20 - base
@@ -135,6 +139,8 @@ def measure(args: dict) -> dict:
     return {
         "clouds_per_s": args["steps"] * batch_size / elapsed,
         "peak_mb": peak,
+        "page_faults_per_step": faults / args["steps"],
+        "malloc_keeps_freed_memory": kept,
         "parameters": model.num_parameters(),
         "voxels_per_cloud": voxels,
         "scans": len(clouds),
@@ -151,6 +157,12 @@ def main() -> None:
     parser.add_argument("--width", type=float, default=1.0)
     parser.add_argument("--scans", type=int, default=64)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
+        "vinelpr command does)",
+    )
     options = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -168,12 +180,22 @@ def main() -> None:
     print(
         f"MinkUNeXt-VINE, {single['parameters']:,} parameters, width {options.width}; "
         f"{single['scans']} fused demo scans, {single['voxels_per_cloud']:.0f} voxels per cloud; "
-        f"batch {options.batch}, {options.threads} threads, {options.device}"
+        f"batch {options.batch}, {options.threads} threads, {options.device}; "
+        + (
+            "malloc keeps freed memory (as the vinelpr command)"
+            if single["malloc_keeps_freed_memory"]
+            else "malloc's defaults"
+        )
     )
-    print(f"{'setting':<28} {'clouds/s':>9} {'peak MB':>9}")
-    print(f"{'single pass':<28} {single['clouds_per_s']:9.2f} {single['peak_mb']:9.0f}")
-    label = f"multistage (chunk {options.chunk})"
-    print(f"{label:<28} {staged['clouds_per_s']:9.2f} {staged['peak_mb']:9.0f}")
+    print(f"{'setting':<28} {'clouds/s':>9} {'peak MB':>9} {'page faults/step':>17}")
+    for label, result in (
+        ("single pass", single),
+        (f"multistage (chunk {options.chunk})", staged),
+    ):
+        print(
+            f"{label:<28} {result['clouds_per_s']:9.2f} {result['peak_mb']:9.0f} "
+            f"{result['page_faults_per_step']:17.0f}"
+        )
     print(
         f"multistage / single pass: speed x{staged['clouds_per_s'] / single['clouds_per_s']:.2f}, "
         f"peak memory x{staged['peak_mb'] / max(single['peak_mb'], 1e-9):.2f}"

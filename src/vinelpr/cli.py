@@ -136,6 +136,9 @@ set_option = click.option(
 @click.version_option(__version__, prog_name="vinelpr")
 def main() -> None:
     """vinelpr: LiDAR place recognition for vineyards (MinkUNeXt-VINE++)."""
+    from vinelpr.system import keep_freed_memory
+
+    keep_freed_memory()  # training steps reuse their memory instead of faulting it in
 
 
 @main.command()

@@ -1,0 +1,153 @@
+"""The sparse engine of another commit against this checkout's, in one process.
+
+The development machine's speed moves up to 2x from hour to hour, and separate runs do
+not resolve changes of a few per cent. This script loads the baseline commit's
+``vinelpr`` package next to this checkout's (extracted with ``git archive`` into a
+temporary directory and renamed ``vinelpr_baseline``), builds the MinkUNeXt-VINE-shaped
+network of ``bench_sparse.py`` with the same weights in both, and times one call of each
+alternately, round after round (the order flips every round), on the same 10k-voxel
+cloud. It prints per phase the medians and minima of both, the median of the per-round
+ratios (this checkout / baseline) and their spread, and checks that both give the same
+outputs bit for bit (same arithmetic) or says how far they differ.
+
+    python benchmarks/bench_engine_ab.py --baseline HEAD~1
+    python benchmarks/bench_engine_ab.py --baseline 670dde9 --rounds 60 --phases fwd2,fb
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import re
+import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
+import time
+from collections.abc import Callable
+from io import BytesIO
+from pathlib import Path
+from types import ModuleType
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE_PACKAGE = "vinelpr_baseline"
+#: phase -> (torch threads, product workers, backward?)
+PHASES = {"fwd2": (2, 1, False), "fwd12": (1, 2, False), "fb": (2, 1, True)}
+_IMPORT = re.compile(r"\bvinelpr(?=[.\s])")
+
+
+def extract_baseline(commit: str, into: Path) -> None:
+    """``src/vinelpr`` and ``benchmarks/bench_sparse.py`` of ``commit`` under ``into``,
+    the package renamed :data:`BASELINE_PACKAGE` (its imports rewritten)."""
+    try:
+        archive = subprocess.run(
+            [
+                "git",
+                "-C",
+                str(ROOT),
+                "archive",
+                commit,
+                "src/vinelpr",
+                "benchmarks/bench_sparse.py",
+            ],
+            check=True,
+            capture_output=True,
+        ).stdout
+    except subprocess.CalledProcessError as error:
+        raise SystemExit(f"git archive {commit}: {error.stderr.decode().strip()}") from None
+    with tarfile.open(fileobj=BytesIO(archive)) as tar:
+        tar.extractall(into, filter="data")
+    (into / "src" / "vinelpr").rename(into / BASELINE_PACKAGE)
+    (into / "benchmarks" / "bench_sparse.py").rename(into / "bench_sparse_baseline.py")
+    for path in [*(into / BASELINE_PACKAGE).rglob("*.py"), into / "bench_sparse_baseline.py"]:
+        text = path.read_text()
+        path.write_text(_IMPORT.sub(BASELINE_PACKAGE, text))
+
+
+def load_benches(baseline_dir: Path) -> tuple[ModuleType, ModuleType]:
+    """(baseline's bench_sparse, this checkout's), each importing its own package."""
+    sys.path.insert(0, str(baseline_dir))
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    baseline = importlib.import_module("bench_sparse_baseline")
+    current = importlib.import_module("bench_sparse")
+    for module, name in ((baseline, "baseline"), (current, "this checkout")):
+        if not hasattr(module, "MinkUNeXtVineShape") or not hasattr(module, "configure"):
+            raise SystemExit(f"the {name}'s bench_sparse.py has no MinkUNeXtVineShape/configure")
+    return baseline, current
+
+
+def runner(
+    bench: ModuleType, net: torch.nn.Module, coords: torch.Tensor, phase: str
+) -> Callable[[], torch.Tensor]:
+    """One timed call of ``phase``; returns the output (forward) or a gradient (backward)."""
+    threads, workers, backward = PHASES[phase]
+    ones = torch.ones(coords.shape[0], 1)
+
+    def run() -> torch.Tensor:
+        bench.configure(threads, workers)
+        if backward:
+            net.train()
+            net.zero_grad(set_to_none=True)
+            out = net(bench.SparseTensor(coords, ones))
+            out.sum().backward()
+            return next(p.grad for p in net.parameters() if p.grad is not None)
+        net.eval()
+        with torch.no_grad():
+            return net(bench.SparseTensor(coords, ones))
+
+    return run
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--baseline", default="HEAD~1", help="commit to compare against")
+    parser.add_argument("--rounds", type=int, default=40, help="timed rounds per phase")
+    parser.add_argument("--phases", default="fwd2,fwd12,fb", help=f"of {', '.join(PHASES)}")
+    args = parser.parse_args(argv)
+    phases = args.phases.split(",")
+    unknown = [p for p in phases if p not in PHASES]
+    if unknown or args.rounds < 1:
+        parser.error(f"unknown phases {unknown}" if unknown else "--rounds must be >= 1")
+    with tempfile.TemporaryDirectory(prefix="vinelpr-ab-") as tmp:
+        extract_baseline(args.baseline, Path(tmp))
+        baseline, current = load_benches(Path(tmp))
+        coords = current.vineyard_coords(current.NETWORK_VOXELS, 0.6, current.vineyard_points())
+        nets = {}
+        for name, bench in (("baseline", baseline), ("this", current)):
+            torch.manual_seed(0)
+            nets[name] = (bench, bench.MinkUNeXtVineShape())
+        print(
+            f"torch {torch.__version__}, {torch.get_num_threads()} threads available; baseline "
+            f"{args.baseline} against this checkout; MinkUNeXt-VINE-shaped network on "
+            f"{coords.shape[0]} voxels, kernel maps built inside every call; {args.rounds} rounds "
+            "per phase, one call of each per round, the order flipped every round; times in ms"
+        )
+        for phase in phases:
+            runs = {name: runner(bench, net, coords, phase) for name, (bench, net) in nets.items()}
+            outputs = {name: run() for name, run in runs.items()}  # warm-up
+            outputs = {name: run() for name, run in runs.items()}
+            times: dict[str, list[float]] = {name: [] for name in runs}
+            for r in range(args.rounds):
+                for name in ("baseline", "this") if r % 2 else ("this", "baseline"):
+                    t0 = time.perf_counter()
+                    runs[name]()
+                    times[name].append(1e3 * (time.perf_counter() - t0))
+            ratios = [a / b for a, b in zip(times["this"], times["baseline"], strict=True)]
+            same = torch.equal(outputs["this"], outputs["baseline"])
+            differs = float((outputs["this"] - outputs["baseline"]).abs().max())
+            print(
+                f"  {phase:<5} baseline median {statistics.median(times['baseline']):6.1f} "
+                f"min {min(times['baseline']):6.1f} | this median "
+                f"{statistics.median(times['this']):6.1f} min {min(times['this']):6.1f} | "
+                f"this/baseline {statistics.median(ratios):.3f}x (rounds {min(ratios):.2f}-"
+                f"{max(ratios):.2f}x) | outputs "
+                + ("bit-identical" if same else f"differ by up to {differs:.2e}")
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
