@@ -6,9 +6,10 @@ not resolve changes of a few per cent. This script loads the baseline commit's
 temporary directory and renamed ``vinelpr_baseline``), builds the MinkUNeXt-VINE-shaped
 network of ``bench_sparse.py`` with the same weights in both, and times one call of each
 alternately, round after round (the order flips every round), on the same 10k-voxel
-cloud. It prints per phase the medians and minima of both, the median of the per-round
-ratios (this checkout / baseline) and their spread, and checks that both give the same
-outputs bit for bit (same arithmetic) or says how far they differ.
+cloud, glibc's malloc keeping freed memory as the ``vinelpr`` command runs. It prints
+per phase the medians and minima of both, the median of the per-round ratios (this
+checkout / baseline) and their spread, and whether both give the same outputs bit for
+bit (the same arithmetic) or how far they differ.
 
     python benchmarks/bench_engine_ab.py --baseline HEAD~1
     python benchmarks/bench_engine_ab.py --baseline 670dde9 --rounds 60 --phases fwd2,fb
@@ -106,11 +107,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--baseline", default="HEAD~1", help="commit to compare against")
     parser.add_argument("--rounds", type=int, default=40, help="timed rounds per phase")
     parser.add_argument("--phases", default="fwd2,fwd12,fb", help=f"of {', '.join(PHASES)}")
+    parser.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
+        "vinelpr command does; its adaptive defaults make page faults depend on what ran before)",
+    )
     args = parser.parse_args(argv)
     phases = args.phases.split(",")
     unknown = [p for p in phases if p not in PHASES]
     if unknown or args.rounds < 1:
         parser.error(f"unknown phases {unknown}" if unknown else "--rounds must be >= 1")
+    from vinelpr.system import keep_freed_memory
+
+    kept = not args.default_malloc and keep_freed_memory()
     with tempfile.TemporaryDirectory(prefix="vinelpr-ab-") as tmp:
         extract_baseline(args.baseline, Path(tmp))
         baseline, current = load_benches(Path(tmp))
@@ -123,7 +133,12 @@ def main(argv: list[str] | None = None) -> int:
             f"torch {torch.__version__}, {torch.get_num_threads()} threads available; baseline "
             f"{args.baseline} against this checkout; MinkUNeXt-VINE-shaped network on "
             f"{coords.shape[0]} voxels, kernel maps built inside every call; {args.rounds} rounds "
-            "per phase, one call of each per round, the order flipped every round; times in ms"
+            "per phase, one call of each per round, the order flipped every round; times in ms; "
+            + (
+                "malloc keeps freed memory (as the vinelpr command)"
+                if kept
+                else "malloc's defaults"
+            )
         )
         for phase in phases:
             runs = {name: runner(bench, net, coords, phase) for name, (bench, net) in nets.items()}

@@ -176,6 +176,12 @@ def main() -> None:
         help="settings compared in steadiness mode: N torch threads, or 1+2 (one torch "
         "thread and two product workers)",
     )
+    parser.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
+        "vinelpr command does)",
+    )
     args = parser.parse_args()
 
     import torch
@@ -188,7 +194,9 @@ def main() -> None:
     from vinelpr.models.precision import set_product_precision
     from vinelpr.rerank import RerankHead
     from vinelpr.retrieval import IndexConfig, faiss_available
+    from vinelpr.system import keep_freed_memory
 
+    kept = not args.default_malloc and keep_freed_memory()
     set_inference_threads(args.threads, args.product_workers)
     if args.torch_mm:
         from vinelpr.sparse import set_onednn_products
@@ -209,7 +217,9 @@ def main() -> None:
         f"{args.rerank_k}; {len(pairs)} "
         f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
         f"{args.threads} torch thread(s), {args.product_workers} product worker(s); "
-        f"BatchNorm folded; {args.precision} products" + (" (torch.mm)" if args.torch_mm else "")
+        f"BatchNorm folded; {args.precision} products"
+        + (" (torch.mm)" if args.torch_mm else "")
+        + ("; malloc keeps freed memory" if kept else "; malloc's defaults")
     )
 
     def make_localizer(num: int, threads: int) -> Localizer:
