@@ -746,14 +746,10 @@ def pointwise_product(x: Tensor, w: Tensor) -> Tensor:
 # --------------------------------------------------------------------------- slots
 
 
-def _slot_fill(x: Tensor, pmap: ParentMap) -> Tensor:
-    """(n_coarse * K, C) buffer with fine voxel features written to their slots."""
-    return _slot_rows(x, pmap)[: pmap.n_coarse].view(-1, x.shape[1])
-
-
 def _slot_rows(x: Tensor, pmap: ParentMap) -> Tensor:
-    """:func:`_slot_fill`'s buffer as (rows, K * C) rows of parents, with zero rows after
-    the ``n_coarse`` parents for the row padding of products (:func:`_product_scratch`)."""
+    """(rows, K * C) rows of parents with the fine voxel features written to their slots
+    (zeros elsewhere), and zero rows after the ``n_coarse`` parents for the row padding of
+    products (:func:`_product_scratch`)."""
     kv, c = pmap.kernel_volume, x.shape[1]
     rows = _product_scratch(x, pmap.n_coarse, kv * c).zero_()
     src = x if pmap.fine_idx is None else x.index_select(0, pmap.fine_idx)
@@ -762,7 +758,8 @@ def _slot_rows(x: Tensor, pmap: ParentMap) -> Tensor:
 
 
 def _slot_read(buf: Tensor, pmap: ParentMap) -> Tensor:
-    """Inverse of :func:`_slot_fill`: fine voxel rows from their slots (zeros without one)."""
+    """Inverse of :func:`_slot_rows`: fine voxel rows from the (n_coarse * K, C) slots of
+    ``buf`` (zeros without one)."""
     return _rows_read(buf, pmap.slot, pmap)
 
 
@@ -799,7 +796,7 @@ class SlotConv(Function):
             g_buf = product(grad, weight.reshape(kv * c_in, c_out).t())
             gx = _slot_read(g_buf.view(-1, c_in), pmap)
         if ctx.needs_input_grad[1]:
-            buf = _slot_fill(x, pmap).view(pmap.n_coarse, kv * c_in)
+            buf = _slot_rows(x, pmap)[: pmap.n_coarse]
             gw = torch.mm(buf.t(), grad).view(kv, c_in, c_out)
         return gx, gw, None
 
