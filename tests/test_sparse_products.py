@@ -170,3 +170,35 @@ def test_engine_scratch_rows_keep_the_products_bits() -> None:
     assert not bool(buf[: min(buf.shape[0], products.padded_rows(37))].isnan().any())
     w = torch.randn(64, 1024)
     assert torch.equal(forward_rows(buf, 0, 37, w), product(rows, w))
+
+
+@pytest.mark.parametrize("onednn", [True, False])
+def test_rows_products_write_and_add_the_bits_of_product(onednn: bool) -> None:
+    """rows_product (into a given tensor or a new one) and add_rows_product compute the
+    rows of a larger buffer with product's kernel and bits: oneDNN's for large float32
+    products when on, torch.mm's (and addmm_'s) otherwise; a small product and a float64
+    one stay with torch.mm either way."""
+    from vinelpr.sparse.products import add_rows_product, rows_product
+
+    previous = set_onednn_products(onednn)
+    try:
+        for (m, k, n), dtype in (((600, 64, 96), torch.float32), ((9, 8, 5), torch.float32),
+                                 ((600, 64, 96), torch.float64)):  # fmt: skip
+            buf, w = _operands(m + 50, k, n, seed=3)
+            buf, w = buf.to(dtype), w.to(dtype)
+            start, stop = 20, 20 + m
+            expected = product(buf[start:stop].clone(), w)
+            assert torch.allclose(expected, buf[start:stop] @ w, rtol=1e-4, atol=1e-4)
+            assert torch.equal(rows_product(buf, start, stop, w), expected)
+            out = torch.full((m, n), float("nan"), dtype=dtype)
+            assert rows_product(buf, start, stop, w, out=out) is out
+            assert torch.equal(out, expected)
+            base = torch.randn(m, n, dtype=dtype)
+            added = add_rows_product(base.clone(), buf, start, stop, w)
+            if products.uses_onednn(m, k, n) and dtype == torch.float32:
+                assert torch.equal(added, base + expected)
+            else:
+                assert torch.equal(added, base.clone().addmm_(buf[start:stop], w))
+            assert torch.allclose(added, base + buf[start:stop] @ w, rtol=1e-4, atol=1e-4)
+    finally:
+        set_onednn_products(previous)

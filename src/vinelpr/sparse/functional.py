@@ -55,7 +55,13 @@ from torch.autograd import Function
 from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
-from vinelpr.sparse.products import onednn_rows, padded_rows, product, takes_onednn
+from vinelpr.sparse.products import (
+    add_rows_product,
+    padded_rows,
+    product,
+    rows_product,
+    takes_onednn,
+)
 from vinelpr.sparse.workers import product_workers, run_split, sharing, splits
 
 #: Target size in bytes of one block of gathered rows per CPU thread (stays in the caches;
@@ -113,7 +119,7 @@ def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None, rows: int | None
     :func:`~vinelpr.sparse.products.product`, ``rows`` as there); reduced-precision
     operands run on rows padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
     if a.dtype == torch.float32:
-        return _product_into(out, a, 0, a.shape[0], b, rows)
+        return product(a, b, rows, out=out)
     m = a.shape[0]
     pad = -m % PRODUCT_ROW_BUCKET
     if a.dtype == torch.float64 or pad == 0 or a.device.type != "cpu":
@@ -135,31 +141,8 @@ def forward_rows(
     their rows with the neighbouring rows of ``source`` where it has them
     (:func:`~vinelpr.sparse.products.onednn_rows`)."""
     if source.dtype == torch.float32:
-        return _product_into(out, source, start, stop, b, rows)
+        return rows_product(source, start, stop, b, out=out, rows=rows)
     return forward_mm(source[start:stop], b, out, rows)
-
-
-def _product_into(
-    out: Tensor | None, source: Tensor, start: int, stop: int, b: Tensor, rows: int | None = None
-) -> Tensor:
-    """``source[start:stop] @ b`` as :func:`~vinelpr.sparse.products.product` computes it,
-    its row padding read from ``source`` where it has the rows
-    (:func:`~vinelpr.sparse.products.onednn_rows`), written into ``out`` when given
-    (``torch.mm`` straight into it when that is the kernel); ``rows`` as there."""
-    if takes_onednn(source, b.shape[1], stop - start if rows is None else rows):
-        result = onednn_rows(source, start, stop, b)
-        return result if out is None else out.copy_(result)
-    return torch.mm(source[start:stop], b, out=out)
-
-
-def _add_product(
-    out: Tensor, source: Tensor, start: int, stop: int, b: Tensor, rows: int | None = None
-) -> Tensor:
-    """``out += source[start:stop] @ b`` (as :func:`_product_into`; ``addmm_`` when the
-    kernel is ``torch.mm``)."""
-    if takes_onednn(source, b.shape[1], stop - start if rows is None else rows):
-        return out.add_(onednn_rows(source, start, stop, b))
-    return out.addmm_(source[start:stop], b)
 
 
 def _product_scratch(x: Tensor, rows: int, width: int) -> Tensor:
@@ -330,7 +313,7 @@ def _pairs_backward_joined(
     for j, k in enumerate(offsets):
         s, e = bounds[j], bounds[j + 1]
         if yx is not None:
-            _product_into(yx[s:e], go, s, e, weight[k].t())
+            rows_product(go, s, e, weight[k].t(), out=yx[s:e])
         if gw is not None and xi is not None:
             _add_weight_grad(gw, done, k, xi[s:e], go[s:e])
     if gx is not None and yx is not None:
@@ -392,9 +375,7 @@ def _pairs_backward(
         go = _gather(grad, o, gobuf[:n])
         if gx is not None:
             _clear_padding(gobuf, n)
-            gx.index_add_(
-                0, i, _product_into(None, gobuf, 0, n, weight[k].t(), sides.kmap.counts[k])
-            )
+            gx.index_add_(0, i, rows_product(gobuf, 0, n, weight[k].t(), rows=sides.kmap.counts[k]))
         if gw is not None:
             _add_weight_grad(gw, done, k, _gather(x, i, xbuf[:n]), go)
 
@@ -472,7 +453,7 @@ def _gather_forward(
             elif out is None:
                 forward_rows(buf, 0, e - s, w, target[s:e], n_out)
             else:
-                _add_product(target[s:e], buf, 0, e - s, w, n_out)
+                add_rows_product(target[s:e], buf, 0, e - s, w, n_out)
 
     run_split(blocks, starts, n_out * m * c_in * c_out)
     return target
@@ -566,7 +547,7 @@ def _gather_backward(
         g = _gather(gp, table, x.new_empty((n_in * m, c_out))).view(n_in, m, c_out)
         for j, k in enumerate(plan):
             if gx is not None:
-                _add_product(gx, g[:, j], 0, n_in, weight[k].t())
+                add_rows_product(gx, g[:, j], 0, n_in, weight[k].t())
             if gw is not None:
                 torch.mm(x.t(), g[:, j], out=gw[k])
         return
@@ -578,7 +559,7 @@ def _gather_backward(
         _gather(gp, table[s * m : e * m], blocks.view(-1, c_out)[: (e - s) * m])
         if gx is not None:
             _clear_padding(blocks, e - s)
-            _add_product(gx[s:e], blocks, 0, e - s, w_t, n_in)
+            add_rows_product(gx[s:e], blocks, 0, e - s, w_t, n_in)
         if acc is not None:
             acc.addmm_(x[s:e].t(), blocks[: e - s])
     if gw is not None and acc is not None:
@@ -831,7 +812,7 @@ class SlotConvTranspose(Function):
         gx = gw = None
         if ctx.needs_input_grad[0]:
             w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
-            gx = _product_into(None, g_rows, 0, n, w.t())
+            gx = rows_product(g_rows, 0, n, w.t())
         if ctx.needs_input_grad[1]:
             gw = torch.mm(x.t(), g_rows[:n]).view(c_in, kv, c_out).permute(1, 0, 2).contiguous()
         return gx, gw, None

@@ -17,7 +17,8 @@ Where the rows to multiply lie in a larger buffer (the gathered rows of every of
 halves of a product, scratch buffers with room), :func:`onednn_rows` pads them with their
 neighbouring rows instead of copying them next to zero rows: the same bits, no copy.
 
-:func:`product` uses oneDNN for float32 CPU products large enough and not too thin
+:func:`product` (and :func:`rows_product`, :func:`add_rows_product` for rows inside a
+larger buffer) uses oneDNN for float32 CPU products large enough and not too thin
 (:func:`uses_onednn`) when this torch has it, the processor is x86-64 and it passes a
 small self-test on first use, and ``torch.mm`` otherwise (small or thin products, CUDA,
 other dtypes, other builds and processors). The weight gradients of the backward passes
@@ -35,11 +36,13 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "add_rows_product",
     "onednn_linear",
     "onednn_mm",
     "onednn_products",
     "onednn_rows",
     "product",
+    "rows_product",
     "set_onednn_products",
     "takes_onednn",
     "uses_onednn",
@@ -160,12 +163,44 @@ def onednn_mm(a: Tensor, w: Tensor, padded: bool = True) -> Tensor:
     return result[:m] if pad else result
 
 
-def product(a: Tensor, w: Tensor, rows: int | None = None) -> Tensor:
-    """``a @ w`` as a new tensor: oneDNN where :func:`takes_onednn` says so (see the
-    module docstring), ``torch.mm`` otherwise; ``rows`` as there."""
-    if w.dtype == torch.float32 and takes_onednn(a, w.shape[1], rows):
-        return onednn_mm(a, w)
-    return torch.mm(a, w)
+def _takes(source: Tensor, w: Tensor, rows: int) -> bool:
+    """Whether ``source``'s rows times ``w`` (``rows`` of the whole product) take oneDNN."""
+    return w.dtype == torch.float32 and takes_onednn(source, w.shape[1], rows)
+
+
+def product(a: Tensor, w: Tensor, rows: int | None = None, *, out: Tensor | None = None) -> Tensor:
+    """``a @ w``: oneDNN where :func:`takes_onednn` says so (see the module docstring),
+    ``torch.mm`` otherwise; ``rows`` as there; written into ``out`` when given."""
+    return rows_product(a, 0, a.shape[0], w, out=out, rows=rows)
+
+
+def rows_product(
+    source: Tensor,
+    start: int,
+    stop: int,
+    w: Tensor,
+    *,
+    out: Tensor | None = None,
+    rows: int | None = None,
+) -> Tensor:
+    """``source[start:stop] @ w`` as :func:`product` computes it, oneDNN's row padding read
+    from the rows of ``source`` around them where it has them (:func:`onednn_rows`);
+    written into ``out`` when given (``torch.mm`` straight into it when that is the
+    kernel)."""
+    if _takes(source, w, stop - start if rows is None else rows):
+        result = onednn_rows(source, start, stop, w)
+        return result if out is None else out.copy_(result)
+    return torch.mm(source[start:stop], w, out=out)
+
+
+def add_rows_product(
+    out: Tensor, source: Tensor, start: int, stop: int, w: Tensor, rows: int | None = None
+) -> Tensor:
+    """``out += source[start:stop] @ w`` with :func:`rows_product`'s kernel (``addmm_``
+    when it is ``torch.mm``)."""
+    if _takes(source, w, stop - start if rows is None else rows):
+        return out.add_(onednn_rows(source, start, stop, w))
+    return out.addmm_(source[start:stop], w)
 
 
 def onednn_rows(source: Tensor, start: int, stop: int, w: Tensor) -> Tensor:
