@@ -33,6 +33,8 @@ from types import ModuleType
 
 import torch
 
+from bench_common import add_malloc_option, apply_malloc_option, malloc_setting
+
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE_PACKAGE = "vinelpr_baseline"
 #: phase -> (torch threads, product workers, backward?)
@@ -107,20 +109,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--baseline", default="HEAD~1", help="commit to compare against")
     parser.add_argument("--rounds", type=int, default=40, help="timed rounds per phase")
     parser.add_argument("--phases", default="fwd2,fwd12,fb", help=f"of {', '.join(PHASES)}")
-    parser.add_argument(
-        "--default-malloc",
-        action="store_true",
-        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
-        "vinelpr command does; its adaptive defaults make page faults depend on what ran before)",
-    )
+    add_malloc_option(parser)
     args = parser.parse_args(argv)
     phases = args.phases.split(",")
     unknown = [p for p in phases if p not in PHASES]
     if unknown or args.rounds < 1:
         parser.error(f"unknown phases {unknown}" if unknown else "--rounds must be >= 1")
-    from vinelpr.system import keep_freed_memory
-
-    kept = not args.default_malloc and keep_freed_memory()
+    kept = apply_malloc_option(args.default_malloc)
     with tempfile.TemporaryDirectory(prefix="vinelpr-ab-") as tmp:
         extract_baseline(args.baseline, Path(tmp))
         baseline, current = load_benches(Path(tmp))
@@ -134,11 +129,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{args.baseline} against this checkout; MinkUNeXt-VINE-shaped network on "
             f"{coords.shape[0]} voxels, kernel maps built inside every call; {args.rounds} rounds "
             "per phase, one call of each per round, the order flipped every round; times in ms; "
-            + (
-                "malloc keeps freed memory (as the vinelpr command)"
-                if kept
-                else "malloc's defaults"
-            )
+            + malloc_setting(kept)
         )
         for phase in phases:
             runs = {name: runner(bench, net, coords, phase) for name, (bench, net) in nets.items()}

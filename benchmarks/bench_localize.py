@@ -43,6 +43,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 import numpy as np
 
+from bench_common import add_malloc_option, apply_malloc_option, malloc_setting
+
 
 def simulated_pairs(
     preset: str, count: int
@@ -176,12 +178,7 @@ def main() -> None:
         help="settings compared in steadiness mode: N torch threads, or 1+2 (one torch "
         "thread and two product workers)",
     )
-    parser.add_argument(
-        "--default-malloc",
-        action="store_true",
-        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
-        "vinelpr command does)",
-    )
+    add_malloc_option(parser)
     args = parser.parse_args()
 
     import torch
@@ -194,9 +191,8 @@ def main() -> None:
     from vinelpr.models.precision import set_product_precision
     from vinelpr.rerank import RerankHead
     from vinelpr.retrieval import IndexConfig, faiss_available
-    from vinelpr.system import keep_freed_memory
 
-    kept = not args.default_malloc and keep_freed_memory()
+    kept = apply_malloc_option(args.default_malloc)
     set_inference_threads(args.threads, args.product_workers)
     if args.torch_mm:
         from vinelpr.sparse import set_onednn_products
@@ -219,7 +215,7 @@ def main() -> None:
         f"{args.threads} torch thread(s), {args.product_workers} product worker(s); "
         f"BatchNorm folded; {args.precision} products"
         + (" (torch.mm)" if args.torch_mm else "")
-        + ("; malloc keeps freed memory" if kept else "; malloc's defaults")
+        + f"; {malloc_setting(kept)}"
     )
 
     def make_localizer(num: int, threads: int) -> Localizer:

@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from bench_common import add_malloc_option, apply_malloc_option, malloc_setting
 from vinelpr.sparse import (
     GELU,
     BatchNorm,
@@ -60,7 +61,6 @@ from vinelpr.sparse import (
 )
 from vinelpr.sparse.products import onednn_linear, onednn_mm, set_onednn_products
 from vinelpr.sparse.workers import run_split, set_product_workers
-from vinelpr.system import keep_freed_memory
 
 SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
 LAYERS = [(32, 32, 3), (32, 128, 3), (128, 32, 3), (1, 32, 5)]
@@ -922,12 +922,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--device", default="cpu", help="device of the network figures (cuda needs --network-only)"
     )
-    parser.add_argument(
-        "--default-malloc",
-        action="store_true",
-        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
-        "vinelpr command does: vinelpr.system.keep_freed_memory)",
-    )
+    add_malloc_option(parser)
     args = parser.parse_args(argv)
     if args.device != "cpu" and not args.network_only:
         parser.error("--device other than cpu measures the network only: add --network-only")
@@ -936,12 +931,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.network_only:
         sizes = {}
     threads_before = torch.get_num_threads()
-    kept = not args.default_malloc and keep_freed_memory()
+    kept = apply_malloc_option(args.default_malloc)
     print(
         f"torch {torch.__version__}, {os.cpu_count()} CPUs, load average "
         f"{', '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min); "
         f"medians of {repeats} interleaved rounds ({args.repeats_large} at 80k); times in ms; "
-        + ("malloc keeps freed memory (as the vinelpr command)" if kept else "malloc's defaults")
+        + malloc_setting(kept)
     )
     sp, why = load_spconv()
     if sp is None:

@@ -30,6 +30,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from bench_common import add_malloc_option, apply_malloc_option
+
 
 def _model_options(width: float) -> dict:
     def scale(c: int) -> int:
@@ -67,13 +69,12 @@ def measure(args: dict) -> dict:
 
     from vinelpr.datasets import load_dataset, training_pairs
     from vinelpr.models import batch_to, build_model, collate_inputs
-    from vinelpr.system import keep_freed_memory
     from vinelpr.training import AugmentConfig, Augmenter, PairMasks, compute_gradients
     from vinelpr.training.config import LossConfig
     from vinelpr.training.data import CloudStore, input_from_normalized
     from vinelpr.training.runner import build_training_loss
 
-    kept = not args["default_malloc"] and keep_freed_memory()
+    kept = apply_malloc_option(args["default_malloc"])
     torch.set_num_threads(args["threads"])
     torch.manual_seed(0)
     device = torch.device(args["device"])
@@ -157,12 +158,7 @@ def main() -> None:
     parser.add_argument("--width", type=float, default=1.0)
     parser.add_argument("--scans", type=int, default=64)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument(
-        "--default-malloc",
-        action="store_true",
-        help="leave glibc's malloc at its defaults (otherwise it keeps freed memory, as the "
-        "vinelpr command does)",
-    )
+    add_malloc_option(parser)
     options = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
