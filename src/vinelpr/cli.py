@@ -995,8 +995,9 @@ def map_info(bundle: Path) -> None:
     type=click.Choice(["float32", "bfloat16"]),
     default="float32",
     show_default=True,
-    help="Precision of the sparse convolutions' products; bfloat16 is faster on CPUs with "
-    "AVX512-BF16 or AMX (benchmarks/bench_precision.py measures speed and recall).",
+    help="Precision of the sparse convolutions' products; bfloat16 needs a CPU with "
+    "AVX512-BF16 or AMX to be faster, and then gains little over float32's oneDNN products "
+    "(benchmarks/bench_precision.py measures speed and recall).",
 )
 @_friendly_errors
 def localize(

@@ -3,7 +3,9 @@
 The features, norms, pooling and every sum stay in float32; only the matrix products of
 the sparse convolutions read bfloat16 copies of their inputs and weights (made once per
 weight, see :meth:`vinelpr.sparse.Conv3d.set_product_dtype`). On CPUs with native
-bfloat16 products (AVX512-BF16 or AMX) those run several times faster than in float32;
+bfloat16 products (AVX512-BF16 or AMX) those run faster than in float32 (1.2-2x per
+product against oneDNN's float32 kernel on the development machine's AVX512-BF16, whose
+casts leave the full-size forward 1.02-1.11x faster; ``benchmarks/bench_precision.py``);
 elsewhere they may be slower. Forwards that autograd records (training) keep float32.
 """
 
