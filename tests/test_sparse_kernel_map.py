@@ -148,6 +148,23 @@ def test_parent_map_matches_brute_force() -> None:
     assert torch.equal(table, brute_table(fine, coarse, 1, kernel_offsets(2)))
 
 
+@pytest.mark.parametrize(("stride", "factor"), [(1, 2), (2, 4), (1, 6), (4, 2)])
+def test_parent_map_child_offsets_of_negative_coordinates(stride: int, factor: int) -> None:
+    """Each fine voxel's offset inside its parent cell is the floor modulo of its
+    coordinates (a bitwise and for powers of two, remainder otherwise), negative ones
+    included, and matches the parent's coordinates."""
+    gen = torch.Generator().manual_seed(stride * 10 + factor)
+    xyz = torch.randint(-40, 40, (300, 3), generator=gen) * stride
+    fine = torch.unique(torch.cat([torch.zeros(300, 1, dtype=torch.long), xyz], 1), dim=0).int()
+    pmap, coarse = build_parent_map(fine, stride, factor)
+    cell = stride * factor
+    for i, (_, x, y, z) in enumerate(fine.tolist()):
+        u = [x // stride, y // stride, z // stride]
+        assert pmap.kidx[i] == ((u[0] % factor) * factor + u[1] % factor) * factor + u[2] % factor
+        parent = coarse[pmap.coarse_idx[i]].tolist()
+        assert parent[1:] == [cell * (x // cell), cell * (y // cell), cell * (z // cell)]
+
+
 def test_parent_map_onto_a_given_coarse_set_skips_missing_parents() -> None:
     fine = random_coords(6, (100,), extent=6)
     _, coarse = build_parent_map(fine, 1, 2)
