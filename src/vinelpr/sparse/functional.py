@@ -114,12 +114,12 @@ def _gather(src: Tensor, index: Tensor, out: Tensor) -> Tensor:
 PRODUCT_ROW_BUCKET = 32
 
 
-def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None, rows: int | None = None) -> Tensor:
+def forward_mm(a: Tensor, b: Tensor, out: Tensor | None = None) -> Tensor:
     """``a @ b`` (into ``out`` when given) for a forward product (float32:
-    :func:`~vinelpr.sparse.products.product`, ``rows`` as there); reduced-precision
-    operands run on rows padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
+    :func:`~vinelpr.sparse.products.product`); reduced-precision operands run on rows
+    padded to a multiple of :data:`PRODUCT_ROW_BUCKET`."""
     if a.dtype == torch.float32:
-        return product(a, b, rows, out=out)
+        return product(a, b, out=out)
     m = a.shape[0]
     pad = -m % PRODUCT_ROW_BUCKET
     if a.dtype == torch.float64 or pad == 0 or a.device.type != "cpu":
@@ -138,11 +138,11 @@ def forward_rows(
     rows: int | None = None,
 ) -> Tensor:
     """``source[start:stop] @ b`` as :func:`forward_mm` computes it; float32 products pad
-    their rows with the neighbouring rows of ``source`` where it has them
-    (:func:`~vinelpr.sparse.products.onednn_rows`)."""
+    their rows with the neighbouring rows of ``source`` where it has them and take the
+    kernel of ``rows`` rows (:func:`~vinelpr.sparse.products.rows_product`)."""
     if source.dtype == torch.float32:
         return rows_product(source, start, stop, b, out=out, rows=rows)
-    return forward_mm(source[start:stop], b, out, rows)
+    return forward_mm(source[start:stop], b, out)
 
 
 def _product_scratch(x: Tensor, rows: int, width: int) -> Tensor:
