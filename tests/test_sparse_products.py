@@ -202,3 +202,39 @@ def test_rows_products_write_and_add_the_bits_of_product(onednn: bool) -> None:
             assert torch.allclose(added, base + buf[start:stop] @ w, rtol=1e-4, atol=1e-4)
     finally:
         set_onednn_products(previous)
+
+
+@pytest.mark.parametrize("onednn", [True, False])
+def test_offset_products_keep_the_bits_of_rows_product(onednn: bool) -> None:
+    """OffsetProducts (the kernel decided once per convolution) gives every offset the
+    bits of rows_product on that offset's weight, with the kernel of the whole product's
+    rows, into a given tensor or a new one; for the weights as stored and for their
+    transposes (the backward's dL/dy W^T), in float32 (oneDNN for the large offsets when
+    on, torch.mm for the small ones) and float64."""
+    from vinelpr.sparse.products import OffsetProducts, rows_product
+
+    previous = set_onednn_products(onednn)
+    try:
+        for dtype in (torch.float32, torch.float64):
+            gen = torch.Generator().manual_seed(5)
+            weight = torch.randn(4, 64, 96, generator=gen, dtype=dtype)
+            for weights in (weight, weight.transpose(1, 2)):
+                inner = weights.shape[1]
+                buf = torch.randn(700, inner, generator=gen, dtype=dtype)
+                multiply = OffsetProducts(weights, buf)
+                # a large product, a small one, and a small block of a large one
+                for k, (start, stop, rows) in enumerate(
+                    ((20, 620, None), (3, 12, None), (30, 40, 600))
+                ):
+                    expected = rows_product(buf, start, stop, weights[k], rows=rows)
+                    assert torch.allclose(
+                        expected, buf[start:stop] @ weights[k], rtol=1e-4, atol=1e-4
+                    )
+                    assert torch.equal(multiply(buf, start, stop, k, rows), expected)
+                    out = torch.full_like(expected, float("nan"))
+                    assert multiply(buf, start, stop, k, rows, out) is out
+                    assert torch.equal(out, expected)
+                whole = products.takes_onednn(buf, weights.shape[2], 600)
+                assert (multiply.linear_weights is not None) == (whole and dtype == torch.float32)
+    finally:
+        set_onednn_products(previous)

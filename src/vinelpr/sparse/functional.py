@@ -46,7 +46,7 @@ are multiplied where they lie.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -56,6 +56,7 @@ from torch.autograd.function import once_differentiable
 
 from vinelpr.sparse.kernel_map import DENSE_LIMIT, KernelMap, ParentMap
 from vinelpr.sparse.products import (
+    OffsetProducts,
     add_rows_product,
     padded_rows,
     product,
@@ -143,6 +144,27 @@ def forward_rows(
     if source.dtype == torch.float32:
         return rows_product(source, start, stop, b, out=out, rows=rows)
     return forward_mm(source[start:stop], b, out)
+
+
+def _offset_products(weight: Tensor, x: Tensor) -> Callable[..., Tensor]:
+    """``(source, start, stop, k, rows=None, out=None) -> source[start:stop] @ weight[k]``
+    for a forward's per-offset products, as :func:`forward_rows` computes them
+    (:class:`~vinelpr.sparse.products.OffsetProducts` unless the products run in reduced
+    precision)."""
+    if x.dtype in (torch.float32, torch.float64):
+        return OffsetProducts(weight, x)
+
+    def reduced(
+        source: Tensor,
+        start: int,
+        stop: int,
+        k: int,
+        rows: int | None = None,
+        out: Tensor | None = None,
+    ) -> Tensor:
+        return forward_rows(source, start, stop, weight[k], out, rows)
+
+    return reduced
 
 
 def _product_scratch(x: Tensor, rows: int, width: int) -> Tensor:
@@ -284,10 +306,11 @@ def _pairs_forward_joined(
     g = _gather(x, in_idx, x.new_empty((n, c_in)))
     # each offset's rows are padded with its neighbours' (no copy), its products joined
     results: list[Tensor] = [g] * len(offsets)
+    multiply = _offset_products(weight, g)
 
     def products(items: Sequence[int]) -> None:
         for j in items:
-            results[j] = forward_rows(g, bounds[j], bounds[j + 1], weight[offsets[j]])
+            results[j] = multiply(g, bounds[j], bounds[j + 1], offsets[j])
 
     run_split(products, range(len(offsets)), n * c_in * c_out)
     y = results[0] if len(results) == 1 else torch.cat(results)
@@ -310,10 +333,11 @@ def _pairs_backward_joined(
     go = _gather(grad, out_idx, x.new_empty((n, c_out)))
     yx = x.new_empty((n, c_in)) if gx is not None else None
     xi = _gather(x, in_idx, x.new_empty((n, c_in))) if gw is not None else None
+    multiply = OffsetProducts(weight.transpose(1, 2), go)  # dL/dx = dL/dy W^T
     for j, k in enumerate(offsets):
         s, e = bounds[j], bounds[j + 1]
         if yx is not None:
-            rows_product(go, s, e, weight[k].t(), out=yx[s:e])
+            multiply(go, s, e, k, out=yx[s:e])
         if gw is not None and xi is not None:
             _add_weight_grad(gw, done, k, xi[s:e], go[s:e])
     if gx is not None and yx is not None:
@@ -332,6 +356,9 @@ def _pairs_forward(
     halves = 2 if sharing() else 1
     groups, longest = _pair_slices(sides, offsets, sides.out_side, rows, halves)
 
+    counts = sides.kmap.counts
+    multiply = _offset_products(weight, x)
+
     def blocks(items: Sequence[int]) -> None:
         gbuf = _product_scratch(x, longest, c_in)  # scratch buffers per thread
         # float32 products come back as new tensors (oneDNN): no product buffer
@@ -341,8 +368,8 @@ def _pairs_forward(
                 n = i.numel()
                 _gather(x, i, gbuf[:n])
                 _clear_padding(gbuf, n)
-                rows = sides.kmap.counts[k]  # the kernel of the offset's whole product
-                y = forward_rows(gbuf, 0, n, weight[k], None if ybuf is None else ybuf[:n], rows)
+                # the kernel of the offset's whole product
+                y = multiply(gbuf, 0, n, k, counts[k], None if ybuf is None else ybuf[:n])
                 out.index_add_(0, o, _accumulate(out, y))
 
     # groups of distinct blocks write distinct output rows (one group when unordered) and
@@ -370,12 +397,14 @@ def _pairs_backward(
     slices = [sl for group in groups for sl in group]
     gobuf = _product_scratch(x, longest, c_out)
     xbuf = x.new_empty((longest, c_in))
+    counts = sides.kmap.counts
+    multiply = OffsetProducts(weight.transpose(1, 2), grad)  # dL/dx = dL/dy W^T
     for k, i, o in slices:
         n = i.numel()
         go = _gather(grad, o, gobuf[:n])
         if gx is not None:
             _clear_padding(gobuf, n)
-            gx.index_add_(0, i, rows_product(gobuf, 0, n, weight[k].t(), rows=sides.kmap.counts[k]))
+            gx.index_add_(0, i, multiply(gobuf, 0, n, k, counts[k]))
         if gw is not None:
             _add_weight_grad(gw, done, k, _gather(x, i, xbuf[:n]), go)
 

@@ -18,7 +18,8 @@ halves of a product, scratch buffers with room), :func:`onednn_rows` pads them w
 neighbouring rows instead of copying them next to zero rows: the same bits, no copy.
 
 :func:`product` (and :func:`rows_product`, :func:`add_rows_product` for rows inside a
-larger buffer) uses oneDNN for float32 CPU products large enough and not too thin
+larger buffer, :class:`OffsetProducts` for the per-offset products of a convolution) uses
+oneDNN for float32 CPU products large enough and not too thin
 (:func:`uses_onednn`) when this torch has it, the processor is x86-64 and it passes a
 small self-test on first use, and ``torch.mm`` otherwise (small or thin products, CUDA,
 other dtypes, other builds and processors). The weight gradients of the backward passes
@@ -36,6 +37,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "OffsetProducts",
     "add_rows_product",
     "onednn_linear",
     "onednn_mm",
@@ -155,11 +157,16 @@ def onednn_mm(a: Tensor, w: Tensor, padded: bool = True) -> Tensor:
     """``a @ w`` as a new tensor through oneDNN's linear primitive whatever the sizes (it
     must be there: :func:`onednn_linear`), on rows zero-padded to :func:`padded_rows`
     unless ``padded`` is False (the bare kernel, as the benchmarks time it)."""
+    return _linear(a, w.t(), padded)
+
+
+def _linear(a: Tensor, linear_weight: Tensor, padded: bool = True) -> Tensor:
+    """:func:`onednn_mm` with the weight as oneDNN reads it, (columns, inner): ``w.t()``."""
     m = a.shape[0]
     pad = padded_rows(m) - m if padded else 0
     if pad:
         a = torch.cat([a, a.new_zeros((pad, a.shape[1]))])
-    result = _State.linear(a, w.t(), None, "none", [], "")
+    result = _State.linear(a, linear_weight, None, "none", [], "")
     return result[:m] if pad else result
 
 
@@ -209,11 +216,68 @@ def onednn_rows(source: Tensor, start: int, stop: int, w: Tensor) -> Tensor:
     multiplies a window of :func:`padded_rows` rows of ``source`` around them and this
     returns their rows of it. A product's rows do not depend on the other rows (tested),
     so neighbouring rows pad as zero rows would, bit for bit; their results are dropped."""
+    return _linear_rows(source, start, stop, w.t())
+
+
+def _linear_rows(source: Tensor, start: int, stop: int, linear_weight: Tensor) -> Tensor:
+    """:func:`onednn_rows` with the weight as oneDNN reads it, (columns, inner)."""
     m = stop - start
     size = padded_rows(m)
     available = source.shape[0]
     if size > available or not source.is_contiguous():
-        return onednn_mm(source[start:stop], w)
+        return _linear(source[start:stop], linear_weight)
     first = min(start, available - size)
-    result = _State.linear(source[first : first + size], w.t(), None, "none", [], "")
+    result = _State.linear(source[first : first + size], linear_weight, None, "none", [], "")
     return result[start - first : stop - first]
+
+
+class OffsetProducts:
+    """``source[start:stop] @ weights[k]`` for the offsets ``k`` of one convolution, with
+    the kernel and the row padding of :func:`rows_product`, bit for bit; the kernel's
+    conditions are checked once for all the offsets instead of once per product (a
+    forward runs a few hundred of them; those checks and ``weights[k].t()`` took 3-7 us
+    of each, measured on 600 x 128 @ 128 x 32 at one thread; the forward took 0.98x-0.99x
+    the time, alternated in one process).
+
+    ``weights`` (K, inner, columns) may be any view (``weight.transpose(1, 2)`` for the
+    products of the backward pass); ``like`` is a tensor of the sources' dtype and device.
+    """
+
+    __slots__ = ("linear_weights", "min_rows", "weights")
+
+    def __init__(self, weights: Tensor, like: Tensor) -> None:
+        inner, columns = weights.shape[1], weights.shape[2]
+        onednn = (
+            weights.dtype == torch.float32
+            and like.dtype == torch.float32
+            and like.device.type == "cpu"
+            and inner >= ONEDNN_MIN_INNER
+            and columns > 0
+            and onednn_products()
+        )
+        self.weights = weights
+        #: oneDNN's (columns, inner) views of the weights, when it is the kernel of some
+        self.linear_weights = weights.transpose(1, 2) if onednn else None
+        #: the fewest rows of a whole product that take oneDNN (see :func:`uses_onednn`)
+        self.min_rows = -(-ONEDNN_MIN_WORK // (inner * columns)) if onednn else 0
+
+    def __call__(
+        self,
+        source: Tensor,
+        start: int,
+        stop: int,
+        k: int,
+        rows: int | None = None,
+        out: Tensor | None = None,
+    ) -> Tensor:
+        """``source[start:stop] @ weights[k]`` (into ``out`` when given); ``rows`` as in
+        :func:`rows_product`."""
+        linear_weights = self.linear_weights
+        if (
+            linear_weights is not None
+            and (stop - start if rows is None else rows) >= self.min_rows
+            and source.shape[0] > 0
+        ):
+            result = _linear_rows(source, start, stop, linear_weights[k])
+            return result if out is None else out.copy_(result)
+        return torch.mm(source[start:stop], self.weights[k], out=out)
