@@ -140,6 +140,55 @@ def test_activations_and_dropout() -> None:
             module(x.feats)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_gelu_in_row_windows_has_the_bits_of_torch_gelu(threads: int) -> None:
+    """The row-windowed GELU (a few row counts for oneDNN's kernels) equals
+    torch.nn.functional.gelu bit for bit at row counts around the window sizes, with and
+    without autograd (the multistage training recomputes the no-grad forward with it),
+    for non-contiguous and float64 features, and matches the erf formula."""
+    from vinelpr.sparse.nn import GELU_WINDOW_MIN_ROWS, gelu
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        gen = torch.Generator().manual_seed(0)
+        sizes = [
+            GELU_WINDOW_MIN_ROWS - 1,
+            GELU_WINDOW_MIN_ROWS,
+            513,
+            575,
+            576,
+            577,
+            1041,
+            2058,
+            4097,
+        ]
+        for n in sizes:
+            for c in (1, 32, 96):
+                x = 3 * torch.randn(n, c, generator=gen)
+                with torch.no_grad():
+                    assert torch.equal(gelu(x), torch.nn.functional.gelu(x)), (n, c)
+        x = 3 * torch.randn(1041, 32, generator=gen)
+        reference = 0.5 * x.double() * (1 + torch.erf(x.double() / math.sqrt(2)))
+        torch.testing.assert_close(gelu(x).double(), reference, rtol=1e-6, atol=1e-6)
+        assert torch.equal(gelu(x.t()), torch.nn.functional.gelu(x.t()))  # not contiguous
+        assert torch.equal(gelu(x.double()), torch.nn.functional.gelu(x.double()))
+        leaf = x.clone().requires_grad_(True)
+        y = gelu(leaf)
+        assert y.grad_fn is not None
+        with torch.no_grad():
+            assert torch.equal(y, gelu(leaf))
+        y.sum().backward()
+        assert leaf.grad is not None and torch.isfinite(leaf.grad).all()
+    finally:
+        torch.set_num_threads(previous)
+    tanh = GELU(approximate="tanh")
+    sparse = make()
+    torch.testing.assert_close(
+        tanh(sparse).feats, torch.nn.functional.gelu(sparse.feats, approximate="tanh")
+    )
+
+
 def test_cat_on_same_coordinates_and_errors() -> None:
     x = make()
     y = x.replace(x.feats * 2)

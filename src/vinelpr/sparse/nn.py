@@ -2,10 +2,56 @@
 
 from __future__ import annotations
 
-from torch import nn
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
 
 from vinelpr.sparse.errors import SparseTensorError
+from vinelpr.sparse.products import padded_rows
 from vinelpr.sparse.tensor import SparseTensor
+
+#: Fewest rows that :func:`gelu` runs in windows of a few row counts: the finest levels,
+#: whose row counts differ in every scan. The coarser ones take few distinct counts, whose
+#: kernels oneDNN keeps, and a second call costs 30-70 us in a forward.
+GELU_WINDOW_MIN_ROWS = 512
+
+
+def _rows_below(n: int) -> int:
+    """The largest row count of :func:`~vinelpr.sparse.products.padded_rows`' sizes that
+    is at most ``n`` (``n >= 16``)."""
+    step = 1 << max(n.bit_length() - 4, 0)
+    return n // step * step
+
+
+def gelu(feats: Tensor) -> Tensor:
+    """Exact GELU of a feature matrix: ``torch.nn.functional.gelu``, bit for bit.
+
+    torch runs a contiguous float32 GELU on the CPU through oneDNN, which sets up a kernel
+    for every new shape: 0.3-0.5 ms, more than the GELU of 10,000 x 32 values takes, and
+    every scan brings new row counts (1,919 set-ups in 600 demo scans with the full-size
+    model, one forward each; still 2 per scan after 500). Without autograd, rows of at
+    least :data:`GELU_WINDOW_MIN_ROWS` run in two windows whose row counts are sizes of
+    :func:`~vinelpr.sparse.products.padded_rows` (8 per octave), the second ending at the
+    last row and overlapping the first by a few rows, written twice with the same values:
+    a few kernels then serve every scan. On new demo scans after 200 others the forward
+    took 0.981x the time (400 scans, alternated scan by scan in one process).
+    """
+    n = feats.shape[0]
+    if (
+        n < GELU_WINDOW_MIN_ROWS
+        or feats.dtype != torch.float32
+        or feats.device.type != "cpu"
+        or not feats.is_contiguous()
+        or (torch.is_grad_enabled() and feats.requires_grad)
+    ):
+        return F.gelu(feats)
+    head = _rows_below(n)
+    out = torch.empty_like(feats)
+    torch.ops.aten.gelu.out(feats[:head], out=out[:head])
+    if head < n:
+        start = n - padded_rows(n - head)
+        torch.ops.aten.gelu.out(feats[start:], out=out[start:])
+    return out
 
 
 def _check(module: nn.Module, x: SparseTensor) -> SparseTensor:
@@ -39,11 +85,13 @@ class ReLU(nn.ReLU):
 
 
 class GELU(nn.GELU):
-    """Gaussian error linear unit on the features."""
+    """Gaussian error linear unit on the features (the exact one through :func:`gelu`)."""
 
     def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
         x = _check(self, x)
-        return x.replace(super().forward(x.feats))
+        if self.approximate != "none":
+            return x.replace(F.gelu(x.feats, approximate=self.approximate))
+        return x.replace(gelu(x.feats))
 
 
 class Dropout(nn.Dropout):
