@@ -14,6 +14,13 @@ folded as in the Localizer; ``--precision bfloat16`` runs its large convolutions
 products in bfloat16 (the pairs repeat, so their kernels' set-up is paid once: see
 ``bench_precision.py`` for new scans).
 
+Before the timed pairs, ``--warmup`` other pairs of the same simulated site are
+localised untimed, as on a robot that has been running: oneDNN sets up a kernel for
+every new product and GELU shape (0.2-0.5 ms each), a process's first scans bring dozens
+of them, and later scans few. ``--warmup 0`` warms up with the first timed pair only, as
+this script did before: the first pass over the pairs of the first map then pays those
+set-ups.
+
     python benchmarks/bench_localize.py [--sizes 1e3,1e4,1e5] [--pairs 8] [--repeats 3]
                                         [--threads 2] [--preset tiny]
     python benchmarks/bench_localize.py --load 2 [--thread-counts 1,2] [--sizes 1e4]
@@ -141,6 +148,12 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=8, help="scan pairs timed")
     parser.add_argument("--repeats", type=int, default=3, help="passes over the pairs")
     parser.add_argument(
+        "--warmup",
+        type=int,
+        default=16,
+        help="other pairs localised untimed first (0: the first timed pair only)",
+    )
+    parser.add_argument(
         "--threads", type=int, default=1, help="torch / faiss threads (the localizer default)"
     )
     parser.add_argument(
@@ -199,7 +212,8 @@ def main() -> None:
 
         set_onednn_products(False)
     torch.manual_seed(0)
-    pairs, extrinsic = simulated_pairs(args.preset, args.pairs)
+    found, extrinsic = simulated_pairs(args.preset, args.pairs + max(args.warmup, 0))
+    pairs, warmup = found[: args.pairs], found[args.pairs :]
     model, _ = fold_batchnorm(build_model("minkunext_vine").eval())  # as the Localizer's
     set_product_precision(model, args.precision)
     inputs = [name.strip() for name in args.inputs.split(",") if name.strip()]
@@ -211,7 +225,13 @@ def main() -> None:
         f"fused MinkUNeXt-VINE ({sum(p.numel() for p in model.parameters()):,} parameters, "
         f"{model.descriptor_dim}-d) + ({', '.join(head.inputs)}) head over top "
         f"{args.rerank_k}; {len(pairs)} "
-        f"simulated '{args.preset}' pairs x {args.repeats}; search: {backend}; "
+        f"simulated '{args.preset}' pairs x {args.repeats} after "
+        + (
+            f"{len(warmup)} other pair{'s' if len(warmup) > 1 else ''} untimed"
+            if warmup
+            else "one of them untimed"
+        )
+        + f"; search: {backend}; "
         f"{args.threads} torch thread(s), {args.product_workers} product worker(s); "
         f"BatchNorm folded; {args.precision} products"
         + (" (torch.mm)" if args.torch_mm else "")
@@ -231,7 +251,8 @@ def main() -> None:
         )
 
     def measure(localizer: Localizer) -> dict:
-        localizer.localize(*pairs[0])  # warm-up
+        for livox, velodyne in warmup or pairs[:1]:
+            localizer.localize(livox, velodyne)
         latencies = [
             localizer.localize(livox, velodyne).latency
             for _ in range(args.repeats)
