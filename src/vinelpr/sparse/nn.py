@@ -10,10 +10,9 @@ from vinelpr.sparse.errors import SparseTensorError
 from vinelpr.sparse.products import padded_rows
 from vinelpr.sparse.tensor import SparseTensor
 
-#: Fewest rows that :func:`gelu` runs in windows of a few row counts: the finest levels,
-#: whose row counts differ in every scan. The coarser ones take few distinct counts, whose
-#: kernels oneDNN keeps, and a second call costs 30-70 us in a forward.
-GELU_WINDOW_MIN_ROWS = 512
+#: Fewest rows that :func:`gelu` runs in windows of a few row counts (below, the second
+#: call, 30-70 us in a forward, would cost more than most of those GELUs).
+GELU_WINDOW_MIN_ROWS = 64
 
 
 def _rows_below(n: int) -> int:
@@ -33,8 +32,11 @@ def gelu(feats: Tensor) -> Tensor:
     least :data:`GELU_WINDOW_MIN_ROWS` run in two windows whose row counts are sizes of
     :func:`~vinelpr.sparse.products.padded_rows` (8 per octave), the second ending at the
     last row and overlapping the first by a few rows, written twice with the same values:
-    a few kernels then serve every scan. On new demo scans after 200 others the forward
-    took 0.981x the time (400 scans, alternated scan by scan in one process).
+    a few kernels then serve every scan: 232 GELU set-ups in 300 demo scans, 0.1-0.9 per
+    scan after the first 150. On 250 new demo scans after 150 others, in separate
+    processes alternated over five rounds, the median forward took 43.9-52.8 ms against
+    48.9-64.4 ms with torch's GELU (0.81x-0.93x per round); on one cloud repeated, whose
+    kernels are all set up after the first forward, it took 1.01x-1.03x.
     """
     n = feats.shape[0]
     if (
