@@ -7,19 +7,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from vinelpr.sparse.errors import SparseTensorError
-from vinelpr.sparse.products import padded_rows
+from vinelpr.sparse.products import padded_rows, padded_rows_below
 from vinelpr.sparse.tensor import SparseTensor
 
 #: Fewest rows that :func:`gelu` runs in windows of a few row counts (below, the second
 #: call, 30-70 us in a forward, would cost more than most of those GELUs).
 GELU_WINDOW_MIN_ROWS = 64
-
-
-def _rows_below(n: int) -> int:
-    """The largest row count of :func:`~vinelpr.sparse.products.padded_rows`' sizes that
-    is at most ``n`` (``n >= 16``)."""
-    step = 1 << max(n.bit_length() - 4, 0)
-    return n // step * step
 
 
 def gelu(feats: Tensor) -> Tensor:
@@ -47,7 +40,7 @@ def gelu(feats: Tensor) -> Tensor:
         or (torch.is_grad_enabled() and feats.requires_grad)
     ):
         return F.gelu(feats)
-    head = _rows_below(n)
+    head = padded_rows_below(n)
     out = torch.empty_like(feats)
     torch.ops.aten.gelu.out(feats[:head], out=out[:head])
     if head < n:

@@ -121,12 +121,24 @@ ONEDNN_MIN_INNER = 32
 ONEDNN_MIN_ROWS = 16
 
 
+def _row_step(rows: int) -> int:
+    """The spacing of the padded row counts around ``rows`` (8 per octave)."""
+    return 1 << max(rows.bit_length() - 4, 0)
+
+
 def padded_rows(rows: int) -> int:
     """The row count oneDNN computes ``rows`` rows with (see :data:`ONEDNN_MIN_ROWS`)."""
     if rows <= ONEDNN_MIN_ROWS:
         return ONEDNN_MIN_ROWS
-    step = 1 << (rows.bit_length() - 4)
+    step = _row_step(rows)
     return -(-rows // step) * step
+
+
+def padded_rows_below(rows: int) -> int:
+    """The largest of :func:`padded_rows`' row counts that is at most ``rows`` (``rows >=
+    ONEDNN_MIN_ROWS``)."""
+    step = _row_step(rows)
+    return rows // step * step
 
 
 def uses_onednn(rows: int, inner: int, columns: int) -> bool:
@@ -247,19 +259,14 @@ class OffsetProducts:
 
     def __init__(self, weights: Tensor, like: Tensor) -> None:
         inner, columns = weights.shape[1], weights.shape[2]
-        onednn = (
-            weights.dtype == torch.float32
-            and like.dtype == torch.float32
-            and like.device.type == "cpu"
-            and inner >= ONEDNN_MIN_INNER
-            and columns > 0
-            and onednn_products()
-        )
+        #: the fewest rows of a whole product that take oneDNN: :func:`uses_onednn`'s
+        #: :data:`ONEDNN_MIN_WORK` multiply-adds
+        self.min_rows = -(-ONEDNN_MIN_WORK // max(inner * columns, 1))
+        # rows_product's rule (_takes) for a product of that many rows
+        onednn = weights.dtype == torch.float32 and takes_onednn(like, columns, self.min_rows)
         self.weights = weights
         #: oneDNN's (columns, inner) views of the weights, when it is the kernel of some
         self.linear_weights = weights.transpose(1, 2) if onednn else None
-        #: the fewest rows of a whole product that take oneDNN (see :func:`uses_onednn`)
-        self.min_rows = -(-ONEDNN_MIN_WORK // (inner * columns)) if onednn else 0
 
     def __call__(
         self,
