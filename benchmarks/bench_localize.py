@@ -25,6 +25,7 @@ set-ups.
                                         [--threads 2] [--preset tiny]
     python benchmarks/bench_localize.py --load 2 [--thread-counts 1,2] [--sizes 1e4]
     python benchmarks/bench_localize.py --compare-products --pairs 64 --sizes 1e4
+    python benchmarks/bench_localize.py --compare-weights --pairs 64 --sizes 1e4
 
 The pairs are simulated with ``vinelpr.sim`` (``--preset``, default ``tiny``).
 
@@ -176,10 +177,21 @@ def main() -> None:
         help="float32 products through torch.mm instead of oneDNN (for comparison)",
     )
     parser.add_argument(
+        "--plain-weights",
+        action="store_true",
+        help="oneDNN reads the plain weights instead of its packed copies (for comparison)",
+    )
+    parser.add_argument(
         "--compare-products",
         action="store_true",
         help="oneDNN against torch.mm products in one process, alternated pair by pair, each "
         "pair once per kernel (new row counts every pair, as on a robot)",
+    )
+    parser.add_argument(
+        "--compare-weights",
+        action="store_true",
+        help="oneDNN's packed against the plain weights in one process, alternated pair by "
+        "pair, each pair once per setting",
     )
     parser.add_argument(
         "--load", type=int, default=0, help="busy background processes (steadiness mode)"
@@ -207,10 +219,18 @@ def main() -> None:
 
     kept = apply_malloc_option(args.default_malloc)
     set_inference_threads(args.threads, args.product_workers)
-    if args.torch_mm:
-        from vinelpr.sparse import set_onednn_products
+    from vinelpr.sparse import (
+        onednn_products,
+        packed_weights_on,
+        set_onednn_products,
+        set_packed_weights,
+    )
 
+    if args.torch_mm:
         set_onednn_products(False)
+    if args.plain_weights:
+        set_packed_weights(False)
+    packed = onednn_products() and packed_weights_on() and args.precision == "float32"
     torch.manual_seed(0)
     found, extrinsic = simulated_pairs(args.preset, args.pairs + max(args.warmup, 0))
     pairs, warmup = found[: args.pairs], found[args.pairs :]
@@ -235,6 +255,7 @@ def main() -> None:
         f"{args.threads} torch thread(s), {args.product_workers} product worker(s); "
         f"BatchNorm folded; {args.precision} products"
         + (" (torch.mm)" if args.torch_mm else "")
+        + (", packed weights" if packed else "")
         + f"; {malloc_setting(kept)}"
     )
 
@@ -263,9 +284,10 @@ def main() -> None:
     if args.load > 0:
         steadiness(args, sizes[0], make_localizer, measure)
         return
-    if args.compare_products:
-        compare_products(make_localizer(sizes[0], args.threads), pairs, sizes[0])
-        return
+    for what in ("products", "weights"):
+        if getattr(args, f"compare_{what}"):
+            compare(make_localizer(sizes[0], args.threads), pairs, sizes[0], what)
+            return
     header = (
         f"{'map scans':>9}  {'p50 ms':>7}  {'p95 ms':>7}  {'x p95 of smallest':>17}  "
         + "  ".join(f"{name:>14}" for name in STAGES)
@@ -285,32 +307,49 @@ def main() -> None:
     print("stage columns: median ms per pair")
 
 
-def compare_products(localizer, pairs: list, size: int) -> None:
-    """Per-pair latency with oneDNN and with ``torch.mm`` products, alternated in one
-    process (the order swapped every pair), each pair localised once with each kernel."""
+#: What ``--compare-products`` and ``--compare-weights`` alternate: the column's name,
+#: the two settings (the engine's default first) and the description of their ratio.
+COMPARISONS = {
+    "products": ("products", ("onednn", "mm"), "oneDNN / torch.mm"),
+    "weights": ("weights", ("packed", "plain"), "packed / plain weights'"),
+}
+
+
+def compare(localizer, pairs: list, size: int, what: str) -> None:
+    """Per-pair latency under the two settings of ``what`` (:data:`COMPARISONS`):
+    oneDNN against ``torch.mm`` products, or oneDNN's packed weights against the plain
+    ones; alternated in one process (the order swapped every pair), each pair localised
+    once with each."""
     import statistics
 
-    from vinelpr.sparse import onednn_products, set_onednn_products
+    from vinelpr.sparse import (
+        onednn_products,
+        packed_weights_on,
+        set_onednn_products,
+        set_packed_weights,
+    )
 
-    if not onednn_products():
-        print("this torch or processor has no oneDNN products: nothing to compare")
+    column, settings, ratio_name = COMPARISONS[what]
+    if not onednn_products() or (what == "weights" and not packed_weights_on()):
+        print(f"this torch or processor has no oneDNN {column} to compare")
         return
+    switch = set_onednn_products if what == "products" else set_packed_weights
     localizer.localize(*pairs[0])  # warm-up of everything but the pairs' row counts
-    stages: dict[str, dict[str, list[float]]] = {"onednn": {}, "mm": {}}
-    previous = onednn_products()
+    stages: dict[str, dict[str, list[float]]] = {setting: {} for setting in settings}
+    previous = switch(True)
     try:
         for j, (livox, velodyne) in enumerate(pairs[1:]):
-            for kernel in ("onednn", "mm") if j % 2 else ("mm", "onednn"):
-                set_onednn_products(kernel == "onednn")
+            for setting in settings if j % 2 else settings[::-1]:
+                switch(setting == settings[0])
                 latency = localizer.localize(livox, velodyne).latency
                 for name in ("forward", "total"):
-                    stages[kernel].setdefault(name, []).append(getattr(latency, name))
+                    stages[setting].setdefault(name, []).append(getattr(latency, name))
     finally:
-        set_onednn_products(previous)
-    print(f"map of {size} scans; {len(pairs) - 1} distinct pairs, each once per kernel")
+        switch(previous)
+    print(f"map of {size} scans; {len(pairs) - 1} distinct pairs, each once per setting")
     columns = ("forward p50", "forward p95", "total p50", "total p95")
-    print(f"{'products':>8}  " + "  ".join(f"{name:>11}" for name in columns))
-    for kernel, found in stages.items():
+    print(f"{column:>8}  " + "  ".join(f"{name:>11}" for name in columns))
+    for setting, found in stages.items():
         forward, total = found["forward"], found["total"]
         values = (
             statistics.median(forward),
@@ -318,11 +357,10 @@ def compare_products(localizer, pairs: list, size: int) -> None:
             statistics.median(total),
             np.percentile(total, 95),
         )
-        print(f"{kernel:>8}  " + "  ".join(f"{value:>11.1f}" for value in values))
-    ratios = [
-        a / b for a, b in zip(stages["onednn"]["forward"], stages["mm"]["forward"], strict=True)
-    ]
-    print(f"oneDNN / torch.mm forward, median over the pairs: {statistics.median(ratios):.3f}x")
+        print(f"{setting:>8}  " + "  ".join(f"{value:>11.1f}" for value in values))
+    first, second = (stages[setting]["forward"] for setting in settings)
+    ratios = [a / b for a, b in zip(first, second, strict=True)]
+    print(f"{ratio_name} forward, median over the pairs: {statistics.median(ratios):.3f}x")
 
 
 def steadiness(args: argparse.Namespace, size: int, make_localizer, measure) -> None:

@@ -238,3 +238,81 @@ def test_offset_products_keep_the_bits_of_rows_product(onednn: bool) -> None:
                 assert (multiply.linear_weights is not None) == (whole and dtype == torch.float32)
     finally:
         set_onednn_products(previous)
+
+
+def _packing_or_skip() -> None:
+    if not (products.onednn_products() and products.packed_weights_on()):
+        pytest.skip("this torch cannot pack oneDNN weights")
+
+
+def test_inference_products_read_packed_weights_with_the_bits_of_the_plain_ones() -> None:
+    """In inference mode OffsetProducts reads oneDNN's packed weights (made once, kept for
+    the next forward) and gives every offset, at every row count, the bits of the plain
+    weights' products; outside inference mode (the backward's views) it reads views."""
+    from vinelpr.sparse.products import OffsetProducts
+
+    _packing_or_skip()
+    gen = torch.Generator().manual_seed(11)
+    weight = torch.nn.Parameter(torch.randn(3, 96, 256, generator=gen))
+    buf = torch.randn(900, 96, generator=gen)
+    expected = {}
+    with torch.no_grad():
+        plain = OffsetProducts(weight, buf)
+        assert isinstance(plain.linear_weights, torch.Tensor)  # views
+        for k, (start, stop, rows) in enumerate(((0, 900, None), (17, 100, None), (5, 41, 800))):
+            expected[k] = (start, stop, rows, plain(buf, start, stop, k, rows))
+    with torch.inference_mode():
+        packed = OffsetProducts(weight, buf)
+        assert isinstance(packed.linear_weights, tuple)
+        assert all(w.is_mkldnn for w in packed.linear_weights)
+        for k, (start, stop, rows, want) in expected.items():
+            assert torch.equal(packed(buf, start, stop, k, rows), want)
+        again = OffsetProducts(weight, buf)
+        assert all(a is b for a, b in zip(again.linear_weights, packed.linear_weights, strict=True))
+        assert torch.equal(
+            again(buf, 0, 900, 0),
+            torch.ops.mkldnn._linear_pointwise(buf, weight[0].t(), None, "none", [], ""),
+        )
+
+
+def test_packed_weights_follow_the_weights_and_can_be_turned_off() -> None:
+    """A weight changed in place (an optimizer step, a loaded checkpoint) is packed again
+    before its next inference-mode product; off, the products read the plain weights."""
+    from vinelpr.sparse.products import OffsetProducts, packed_weights, set_packed_weights
+
+    _packing_or_skip()
+    gen = torch.Generator().manual_seed(12)
+    weight = torch.nn.Parameter(torch.randn(2, 64, 128, generator=gen))
+    buf = torch.randn(300, 64, generator=gen)
+    with torch.inference_mode():
+        before = OffsetProducts(weight, buf)(buf, 0, 300, 1)
+        first = packed_weights(weight)
+    with torch.no_grad():
+        weight.mul_(-2.0)
+    with torch.inference_mode():
+        after = OffsetProducts(weight, buf)(buf, 0, 300, 1)
+        second = packed_weights(weight)
+        assert second is not first
+        torch.testing.assert_close(after, -2.0 * before)
+        torch.testing.assert_close(after, buf @ weight[1].detach(), rtol=1e-4, atol=1e-4)
+    weight.data = torch.randn(2, 64, 128, generator=gen)  # new data, the same version
+    with torch.inference_mode():
+        assert packed_weights(weight) is not second
+        torch.testing.assert_close(
+            OffsetProducts(weight, buf)(buf, 0, 300, 1),
+            buf @ weight[1].detach(),
+            rtol=1e-4,
+            atol=1e-4,
+        )
+        after = OffsetProducts(weight, buf)(buf, 0, 300, 1)
+        # weights made in inference mode have no version to follow: never packed
+        assert packed_weights(torch.randn(2, 64, 128)) is None
+    previous = set_packed_weights(False)
+    try:
+        with torch.inference_mode():
+            assert packed_weights(weight) is None
+            off = OffsetProducts(weight, buf)
+            assert isinstance(off.linear_weights, torch.Tensor)
+            assert torch.equal(off(buf, 0, 300, 1), after)
+    finally:
+        set_packed_weights(previous)

@@ -6,7 +6,8 @@ coordinate set and kernel map, so a forward pass builds each map once. Only torc
 operations are used (sort, searchsorted, index_select, index_add_, mm), so the same code
 runs on CPU and CUDA; on the CPU the float32 matrix products go through oneDNN's linear
 primitive, which torch's CPU wheel carries, when it is there (:mod:`.products`;
-``set_onednn_products(False)``: ``torch.mm``).
+``set_onednn_products(False)``: ``torch.mm``), reading packed copies of the weights in
+inference mode (``set_packed_weights(False)``: the weights as they are).
 
 Results are reproducible bit for bit on a given device and thread count: no scatter of a
 convolution writes a row twice within one operation, so nothing depends on scheduling or
@@ -22,7 +23,12 @@ from vinelpr.sparse.kernel_map import KernelMap, ParentMap, kernel_offsets
 from vinelpr.sparse.nn import GELU, BatchNorm, Dropout, LayerNorm, ReLU
 from vinelpr.sparse.ops import cat
 from vinelpr.sparse.pooling import GeM, global_avg_pool, global_max_pool
-from vinelpr.sparse.products import onednn_products, set_onednn_products
+from vinelpr.sparse.products import (
+    onednn_products,
+    packed_weights_on,
+    set_onednn_products,
+    set_packed_weights,
+)
 from vinelpr.sparse.quantize import collate, sparse_quantize
 from vinelpr.sparse.tensor import CoordinateManager, MapPlan, SparseTensor
 from vinelpr.sparse.workers import product_workers, set_product_workers
@@ -48,8 +54,10 @@ __all__ = [
     "global_max_pool",
     "kernel_offsets",
     "onednn_products",
+    "packed_weights_on",
     "product_workers",
     "set_onednn_products",
+    "set_packed_weights",
     "set_product_workers",
     "sparse_quantize",
 ]

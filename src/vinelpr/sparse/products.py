@@ -26,6 +26,14 @@ other dtypes, other builds and processors). The weight gradients of the backward
 (``x^T @ grad``, a long inner dimension) stay with ``torch.mm``, which ran them faster in
 most measured shapes.
 :func:`set_onednn_products` turns it off (the comparisons of the benchmarks).
+
+In inference mode, the per-offset products of a convolution (:class:`OffsetProducts`)
+read oneDNN's packed copies of the weights (:func:`packed_weights`), made once per
+weight and version and kept while the weight lives, instead of the plain weights, which
+oneDNN repacks for every product: the same bits (tested), and on 200 distinct demo scans
+the full-size model's forward took 0.94x the time (one torch thread with two product
+workers, alternated in one process). They cost memory the size of those weights (107 MB
+for the full-size model); :func:`set_packed_weights` turns them off.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from typing import Any
 
 import torch
 from torch import Tensor
+from torch.utils.weak import WeakIdKeyDictionary
 
 __all__ = [
     "OffsetProducts",
@@ -43,9 +52,12 @@ __all__ = [
     "onednn_mm",
     "onednn_products",
     "onednn_rows",
+    "packed_weights",
+    "packed_weights_on",
     "product",
     "rows_product",
     "set_onednn_products",
+    "set_packed_weights",
     "takes_onednn",
     "uses_onednn",
 ]
@@ -95,6 +107,87 @@ def onednn_products() -> bool:
     onednn_linear()
     assert _State.enabled is not None
     return _State.enabled
+
+
+#: The row count oneDNN lays a packed weight out for. Its kernels take a packed weight at
+#: any row count, with the bits of the plain weight's (tested); hints of 16, 64 and 256
+#: rows made the full-size forward equally fast (0.94x, 0.94x, 0.95x the plain weights').
+PACKED_ROWS_HINT = 64
+
+
+class _Packing:
+    enabled = True
+    reorder: Any = None  # oneDNN's weight packing, once probed
+    probed = False
+    #: weights -> ((version, address), the packed (columns, inner) weight of each offset)
+    cache: WeakIdKeyDictionary = WeakIdKeyDictionary()
+
+
+def _probe_packing() -> Any:
+    """oneDNN's weight packing when this torch has it and its products keep the plain
+    weight's bits (on the probe's sizes)."""
+    linear = onednn_linear()
+    if linear is None:
+        return None
+    try:
+        reorder = torch.ops.mkldnn._reorder_linear_weight
+        gen = torch.Generator().manual_seed(0)
+        a = torch.randn(24, 40, generator=gen)
+        w = torch.randn(40, 48, generator=gen)
+        packed = reorder(w.t().contiguous(), PACKED_ROWS_HINT)
+        plain = linear(a, w.t(), None, "none", [], "")
+        if not torch.equal(linear(a, packed, None, "none", [], ""), plain):
+            return None
+        return reorder
+    except (AttributeError, RuntimeError, NotImplementedError):
+        return None
+
+
+def set_packed_weights(enabled: bool) -> bool:
+    """Let the per-offset products of inference-mode forwards read oneDNN's packed copies
+    of the weights (:func:`packed_weights`); returns the previous setting. Off, oneDNN
+    reads the plain weights and no copy is made (those made before stay with their
+    weights, for when it is turned on again)."""
+    previous = _Packing.enabled
+    _Packing.enabled = bool(enabled)
+    return previous
+
+
+def packed_weights_on() -> bool:
+    """Whether :func:`packed_weights` packs (on, and this torch can)."""
+    if not _Packing.probed:
+        _Packing.reorder = _probe_packing()
+        _Packing.probed = True
+    return _Packing.enabled and _Packing.reorder is not None
+
+
+def packed_weights(weights: Tensor) -> tuple[Tensor, ...] | None:
+    """oneDNN's packed copy of ``weights[k].t()`` for every offset ``k`` of ``weights``
+    (K, inner, columns), float32 on the CPU, for the products of an inference-mode
+    forward: made on first use and again after the weights change (their version or their
+    data), kept while they live. None outside inference mode (a backward's weights are new
+    views every pass), for weights made in inference mode (they have no version), when
+    packing is off or this torch cannot pack."""
+    if (
+        not torch.is_inference_mode_enabled()
+        or weights.dtype != torch.float32
+        or weights.device.type != "cpu"
+        or weights.is_inference()
+        or not packed_weights_on()
+    ):
+        return None
+    # a weight written in place has a new version; one given new data (``.data =``) a new
+    # address
+    state = (weights._version, weights.data_ptr())
+    cached = _Packing.cache.get(weights)
+    if cached is not None and cached[0] == state:
+        return cached[1]
+    reorder = _Packing.reorder
+    packed = tuple(
+        reorder(weights[k].t().contiguous(), PACKED_ROWS_HINT) for k in range(weights.shape[0])
+    )
+    _Packing.cache[weights] = (state, packed)
+    return packed
 
 
 def set_onednn_products(enabled: bool) -> bool:
@@ -265,8 +358,12 @@ class OffsetProducts:
         # rows_product's rule (_takes) for a product of that many rows
         onednn = weights.dtype == torch.float32 and takes_onednn(like, columns, self.min_rows)
         self.weights = weights
-        #: oneDNN's (columns, inner) views of the weights, when it is the kernel of some
-        self.linear_weights = weights.transpose(1, 2) if onednn else None
+        #: oneDNN's (columns, inner) weights, when it is the kernel of some products: the
+        #: packed copies in inference mode (:func:`packed_weights`), else views
+        self.linear_weights: Tensor | tuple[Tensor, ...] | None = None
+        if onednn:
+            packed = packed_weights(weights)
+            self.linear_weights = weights.transpose(1, 2) if packed is None else packed
 
     def __call__(
         self,
