@@ -940,3 +940,49 @@ def test_reduced_precision_products_run_on_padded_rows() -> None:
     reference = _rounded(a) @ _rounded(b)
     assert float((reduced.double() - reference).abs().max()) <= 1e-2 * float(reference.abs().max())
     assert 37 % functional.PRODUCT_ROW_BUCKET  # the padded path was taken
+
+
+def test_packed_weights_are_made_at_preparation_and_keep_the_network_bits(monkeypatch) -> None:
+    """pack_conv_weights packs the weights of the convolutions whose per-offset products
+    read packed copies (here the second 3x3x3 one; not the first, of one input channel,
+    not the 1x1x1, not the 2x2x2 / 2 one of parent slots), so that the inference forward
+    reads them and makes none; its outputs have the bits of the plain weights' forward."""
+    from torch.utils.weak import WeakIdKeyDictionary
+
+    from vinelpr.sparse import pack_conv_weights, products, set_packed_weights
+
+    if not (products.onednn_products() and products.packed_weights_on()):
+        pytest.skip("this torch cannot pack oneDNN weights")
+    monkeypatch.setattr(products._Packing, "cache", WeakIdKeyDictionary())
+    read = []
+    real_packed_weights = products.packed_weights
+
+    def reading(weights):
+        found = real_packed_weights(weights)
+        read.append((weights, found))
+        return found
+
+    monkeypatch.setattr(products, "packed_weights", reading)
+    torch.manual_seed(3)
+    net = torch.nn.Sequential(
+        Conv3d(1, 48, 3), Conv3d(48, 64, 3), Conv3d(64, 64, 1), Conv3d(64, 96, 2, stride=2)
+    ).eval()
+    coords = random_coords(17, (3000, 2000), extent=18)
+    x = SparseTensor(coords, feats_for(coords.shape[0], 1, 2).float())
+    assert pack_conv_weights(net) == 1
+    assert [id(w) for w in products._Packing.cache] == [id(net[1].weight)]
+    made = products._Packing.cache[net[1].weight]
+    read.clear()
+    previous = set_packed_weights(False)
+    try:
+        with torch.inference_mode():
+            plain = net(x).feats
+    finally:
+        set_packed_weights(previous)
+    with torch.inference_mode():
+        packed = net(x).feats
+    # the plain forward read no copy, the packed one the copies made at preparation
+    assert [found is None for _, found in read] == [True, False]
+    assert read[1][0] is net[1].weight and read[1][1] is made[1]
+    assert products._Packing.cache[net[1].weight] is made
+    assert torch.equal(packed, plain)

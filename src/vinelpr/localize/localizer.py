@@ -42,6 +42,7 @@ from vinelpr.models.precision import native_bfloat16, set_product_precision
 from vinelpr.preprocess.backbone import ModelInputConfig, preprocess_cloud
 from vinelpr.rerank.geometry import scan_context_of_cloud
 from vinelpr.retrieval import IndexConfig, build_index, rerank_search
+from vinelpr.sparse import pack_conv_weights
 from vinelpr.sparse.workers import product_workers as current_product_workers
 from vinelpr.sparse.workers import set_product_workers
 from vinelpr.utils import set_num_threads
@@ -179,6 +180,8 @@ class Localizer:
                 "but the map holds no Scan Context matrices; rebuild it with `vinelpr map build`"
             )
         self.describer = describer
+        # oneDNN's packed weights made now rather than during the first scan (about 0.2 s)
+        pack_conv_weights(describer.model)
         self.database = database
         self.sensor = sensor
         self.fusion = fusion

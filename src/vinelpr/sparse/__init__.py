@@ -17,7 +17,7 @@ atomics. Global pooling sums with ``index_add_``; on CUDA, enable
 
 from __future__ import annotations
 
-from vinelpr.sparse.conv import Conv3d, ConvTranspose3d
+from vinelpr.sparse.conv import Conv3d, ConvTranspose3d, pack_conv_weights
 from vinelpr.sparse.errors import SparseTensorError
 from vinelpr.sparse.kernel_map import KernelMap, ParentMap, kernel_offsets
 from vinelpr.sparse.nn import GELU, BatchNorm, Dropout, LayerNorm, ReLU
@@ -54,6 +54,7 @@ __all__ = [
     "global_max_pool",
     "kernel_offsets",
     "onednn_products",
+    "pack_conv_weights",
     "packed_weights_on",
     "product_workers",
     "set_onednn_products",

@@ -17,6 +17,7 @@ from vinelpr.sparse.kernel_map import (
     build_parent_map,
     kernel_offsets,
 )
+from vinelpr.sparse.products import pack_weights
 from vinelpr.sparse.tensor import SparseTensor
 
 
@@ -110,6 +111,21 @@ class _ConvBase(nn.Module):
         if self.algorithm != "auto":
             s += f", algorithm={self.algorithm!r}"
         return s
+
+
+def pack_conv_weights(module: nn.Module) -> int:
+    """Pack now the weights that the per-offset products of ``module``'s sparse
+    convolutions read in inference mode (:func:`~vinelpr.sparse.products.pack_weights`):
+    kernels of more than one offset in the weight's own dtype, except those of kernel ==
+    stride (even), whose products run per parent slot; returns how many were packed."""
+    return pack_weights(
+        conv.weight
+        for conv in module.modules()
+        if isinstance(conv, _ConvBase)
+        and conv.product_dtype in (None, conv.weight.dtype)
+        and conv.kernel_size > 1
+        and not (conv.kernel_size == conv.stride and conv.kernel_size % 2 == 0)
+    )
 
 
 class Conv3d(_ConvBase):

@@ -39,6 +39,7 @@ for the full-size model); :func:`set_packed_weights` turns them off.
 from __future__ import annotations
 
 import platform
+from collections.abc import Iterable
 from typing import Any
 
 import torch
@@ -52,6 +53,7 @@ __all__ = [
     "onednn_mm",
     "onednn_products",
     "onednn_rows",
+    "pack_weights",
     "packed_weights",
     "packed_weights_on",
     "product",
@@ -188,6 +190,19 @@ def packed_weights(weights: Tensor) -> tuple[Tensor, ...] | None:
     )
     _Packing.cache[weights] = (state, packed)
     return packed
+
+
+def pack_weights(weights: Iterable[Tensor]) -> int:
+    """Make :func:`packed_weights`' copies of the (K, inner, columns) ``weights`` whose
+    per-offset products take oneDNN (an inner dimension of at least
+    :data:`ONEDNN_MIN_INNER`) now, so that the first inference-mode forward does not (the
+    full-size model's take about 0.2 s); returns how many were packed."""
+    count = 0
+    with torch.inference_mode():
+        for weight in weights:
+            if weight.dim() == 3 and weight.shape[1] >= ONEDNN_MIN_INNER and onednn_products():
+                count += packed_weights(weight) is not None
+    return count
 
 
 def set_onednn_products(enabled: bool) -> bool:
