@@ -755,6 +755,48 @@ def test_per_offset_forward_splits_its_output_blocks_over_two_workers(
     torch.testing.assert_close(split, dense_conv(coords, feats, reference_weight, 3, 1, 1, coords))
 
 
+@pytest.mark.parametrize(
+    ("dtype", "c_in", "c_out"), [(torch.float64, 6, 5), (torch.float32, 64, 64)]
+)
+def test_the_centre_product_shares_the_joined_split_with_the_offsets(
+    monkeypatch, dtype: torch.dtype, c_in: int, c_out: int
+) -> None:
+    """With product workers on, a submanifold convolution whose offsets take the joined
+    pass computes its centre product as the first item of the offsets' split: the
+    outputs equal the dense reference and, bit for bit, one worker's (centre product
+    first, then the joined pass)."""
+    from vinelpr.sparse import workers
+
+    monkeypatch.setattr(workers, "MIN_SPLIT_WORK", 0)
+    merged = []
+    real = functional._centre_and_pairs_joined
+
+    def counting(*args):
+        merged.append(len(args[4]))
+        return real(*args)
+
+    monkeypatch.setattr(functional, "_centre_and_pairs_joined", counting)
+    coords = random_coords(43, (700, 500), extent=12, origin=-6)
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    feats = feats_for(coords.shape[0], c_in, 0).to(dtype)
+    weight = feats_for(27 * c_in, c_out, 1).view(27, c_in, c_out).to(dtype)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            serial = sparse_conv(feats, weight, kmap, False, "pairs", "pairs")
+            assert merged == []
+            workers.set_product_workers(2)
+            split = sparse_conv(feats, weight, kmap, False, "pairs", "pairs")
+    finally:
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+    assert merged == [26]  # every offset but the centre has pairs here
+    assert torch.equal(serial, split)
+    reference = dense_conv(coords, feats.double(), weight.double(), 3, 1, 1, coords)
+    torch.testing.assert_close(split.double(), reference, rtol=1e-4, atol=1e-4)
+
+
 def test_a_forked_child_starts_with_one_product_worker() -> None:
     import multiprocessing
 

@@ -317,6 +317,42 @@ def _pairs_forward_joined(
     out.index_add_(0, out_idx, _accumulate(out, y))
 
 
+def _centre_and_pairs_joined(
+    x: Tensor, weight: Tensor, sides: _Sides, ident: int, offsets: list[int], dtype: torch.dtype
+) -> Tensor:
+    """The outputs of a submanifold map whose other offsets take the joined pass, with the
+    product workers on: the centre product (``x @ weight[ident]``, the outputs' first
+    value) is the first item of the same split as the offsets' products, so the calling
+    thread starts on it while the helper wakes up and takes offsets (in halves of their
+    own, the helper, about 0.15 ms late, kept the caller waiting 1.5 ms per demo scan);
+    then one scatter of the offsets' products. The same bits as the centre product in
+    halves followed by :func:`_pairs_forward_joined` (a product's rows do not depend on
+    how many rows it has): forward 0.956x-0.958x on distinct demo scans."""
+    _, c_in, c_out = weight.shape
+    in_idx, out_idx, bounds = sides.joined(tuple(offsets))
+    n = in_idx.numel()
+    g = _gather(x, in_idx, x.new_empty((n, c_in)))
+    multiply = _offset_products(weight, g)
+    centre = weight[ident]
+
+    def product(j: int) -> Tensor:
+        if j == 0:
+            return forward_rows(x, 0, x.shape[0], centre)
+        return multiply(g, bounds[j - 1], bounds[j], offsets[j - 1])
+
+    results: list[Tensor] = [x] * (len(offsets) + 1)
+
+    def products(items: Sequence[int]) -> None:
+        for j in items:
+            results[j] = product(j)
+
+    run_split(products, range(len(offsets) + 1), (x.shape[0] + n) * c_in * c_out)
+    out = _accumulate_as(results[0], dtype)
+    y = results[1] if len(offsets) == 1 else torch.cat(results[1:])
+    out.index_add_(0, out_idx, _accumulate(out, y))
+    return out
+
+
 def _pairs_backward_joined(
     gx: Tensor | None,
     gw: Tensor | None,
@@ -646,6 +682,10 @@ class SparseConv(Function):
             return result
         ident = kmap.identity_offset
         plan = _with_centre(sides, forward_plan)
+        if ident is not None and not plan and sharing():
+            rest = _rest(sides, plan)
+            if rest and _joined(sides, rest, max(weight.shape[1], weight.shape[2]), x):
+                return _centre_and_pairs_joined(x, weight, sides, ident, rest, dtype)
         out = None
         if ident is not None and ident not in plan:
             out = _halved_product(x, weight[ident], dtype)
