@@ -171,10 +171,16 @@ def main() -> None:
         choices=["float32", "bfloat16"],
         help="the convolutions' products (see bench_precision.py)",
     )
-    parser.add_argument(
+    kernel = parser.add_mutually_exclusive_group()
+    kernel.add_argument(
         "--torch-mm",
         action="store_true",
-        help="float32 products through torch.mm instead of oneDNN (for comparison)",
+        help="float32 products through torch.mm (the default on processors without AVX-512)",
+    )
+    kernel.add_argument(
+        "--onednn",
+        action="store_true",
+        help="float32 products through oneDNN (the default with AVX-512)",
     )
     parser.add_argument(
         "--plain-weights",
@@ -225,12 +231,17 @@ def main() -> None:
         set_onednn_products,
         set_packed_weights,
     )
+    from vinelpr.sparse.products import cpu_capability
 
-    if args.torch_mm:
-        set_onednn_products(False)
+    if args.torch_mm or args.onednn:
+        set_onednn_products(args.onednn)
     if args.plain_weights:
         set_packed_weights(False)
     packed = onednn_products() and packed_weights_on() and args.precision == "float32"
+    kernel = ""  # the float32 products' kernel, for the header
+    if args.precision == "float32":
+        kernel = " (oneDNN, packed weights)" if packed else " (oneDNN)"
+        kernel = kernel if onednn_products() else " (torch.mm)"
     torch.manual_seed(0)
     found, extrinsic = simulated_pairs(args.preset, args.pairs + max(args.warmup, 0))
     pairs, warmup = found[: args.pairs], found[args.pairs :]
@@ -253,10 +264,8 @@ def main() -> None:
         )
         + f"; search: {backend}; "
         f"{args.threads} torch thread(s), {args.product_workers} product worker(s); "
-        f"BatchNorm folded; {args.precision} products"
-        + (" (torch.mm)" if args.torch_mm else "")
-        + (", packed weights" if packed else "")
-        + f"; {malloc_setting(kept)}"
+        f"BatchNorm folded; {args.precision} products{kernel}; "
+        f"CPU capability {cpu_capability() or 'unknown'}; {malloc_setting(kept)}"
     )
 
     def make_localizer(num: int, threads: int) -> Localizer:
@@ -308,7 +317,7 @@ def main() -> None:
 
 
 #: What ``--compare-products`` and ``--compare-weights`` alternate: the column's name,
-#: the two settings (the engine's default first) and the description of their ratio.
+#: the two settings (oneDNN's first) and the description of their ratio.
 COMPARISONS = {
     "products": ("products", ("onednn", "mm"), "oneDNN / torch.mm"),
     "weights": ("weights", ("packed", "plain"), "packed / plain weights'"),
@@ -328,11 +337,18 @@ def compare(localizer, pairs: list, size: int, what: str) -> None:
         set_onednn_products,
         set_packed_weights,
     )
+    from vinelpr.sparse.products import onednn_by_default, onednn_linear
 
     column, settings, ratio_name = COMPARISONS[what]
-    if not onednn_products() or (what == "weights" and not packed_weights_on()):
+    if onednn_linear() is None or (what == "weights" and not packed_weights_on()):
         print(f"this torch or processor has no oneDNN {column} to compare")
         return
+    default = "onednn" if onednn_by_default() else "mm"
+    if what == "products":
+        print(f"the default kernel on this processor: {default}")
+    else:  # the weights' comparison runs oneDNN's products, whatever the default
+        print(f"oneDNN's products for both (the default kernel on this processor: {default})")
+    kernel_before = set_onednn_products(True) if what == "weights" else onednn_products()
     switch = set_onednn_products if what == "products" else set_packed_weights
     localizer.localize(*pairs[0])  # warm-up of everything but the pairs' row counts
     stages: dict[str, dict[str, list[float]]] = {setting: {} for setting in settings}
@@ -346,6 +362,7 @@ def compare(localizer, pairs: list, size: int, what: str) -> None:
                     stages[setting].setdefault(name, []).append(getattr(latency, name))
     finally:
         switch(previous)
+        set_onednn_products(kernel_before)
     print(f"map of {size} scans; {len(pairs) - 1} distinct pairs, each once per setting")
     columns = ("forward p50", "forward p95", "total p50", "total p95")
     print(f"{column:>8}  " + "  ".join(f"{name:>11}" for name in columns))

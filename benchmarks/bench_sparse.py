@@ -26,6 +26,7 @@ and the kernel maps timed apart.
 
     python benchmarks/bench_sparse.py            # full table (several minutes)
     python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
+    python benchmarks/bench_sparse.py --kernels  # torch.mm against oneDNN per product shape
 """
 
 from __future__ import annotations
@@ -59,7 +60,13 @@ from vinelpr.sparse import (
     kernel_offsets,
     sparse_quantize,
 )
-from vinelpr.sparse.products import onednn_linear, onednn_mm, set_onednn_products
+from vinelpr.sparse.products import (
+    cpu_capability,
+    onednn_linear,
+    onednn_mm,
+    onednn_products,
+    set_onednn_products,
+)
 from vinelpr.sparse.workers import run_split, set_product_workers
 
 SIZES = {5_000: 0.6, 20_000: 0.3, 80_000: 0.15}
@@ -127,7 +134,9 @@ class Impl:
     phases: dict[str, Callable[[], object]]
     note: str = ""
     workers: int = 1  # product workers (vinelpr.sparse.workers); they share at 1 thread
-    mm_only: bool = False  # the engine's float32 products through torch.mm, not oneDNN
+    #: the engine's float32 products through the other kernel than this processor's
+    #: default: "mm" (torch.mm) or "onednn"; "" for the default
+    other_kernel: str = ""
 
 
 #: Untimed pause after 2-thread work before a 1-thread measurement, in which the OpenMP
@@ -815,7 +824,8 @@ def dense_matmul_rate(threads: int, repeats: int, device: str = "cpu") -> float:
 def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
     """The network's forward and forward+backward at 1 and 2 threads and its forward at
     1 thread with 2 product workers (the library's one-scan inference default; CPU), the
-    last also with every float32 product through torch.mm instead of oneDNN (when this
+    last also with every float32 product through the other kernel than this processor's
+    default (torch.mm where oneDNN is the default, oneDNN where torch.mm is; when this
     torch has oneDNN), or on ``device`` (CUDA: one entry, synchronised)."""
     torch.manual_seed(0)
     net = MinkUNeXtVineShape().to(device)
@@ -838,8 +848,10 @@ def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
     if device != "cpu":
         return [Impl(f"ours-{device}", 2, phases)]
 
-    def forward_mm() -> None:
-        previous = set_onednn_products(False)
+    default_onednn = onednn_products()
+
+    def forward_other_kernel() -> None:
+        previous = set_onednn_products(not default_onednn)
         try:
             forward()
         finally:
@@ -849,7 +861,16 @@ def network_impls(coords: Tensor, device: str = "cpu") -> list[Impl]:
     impls = [Impl(f"ours-{t}t", t, phases) for t in (1, 2)]
     impls.append(Impl("ours-1t+2w", 1, {"fwd": forward}, workers=2))
     if onednn_linear() is not None:
-        impls.append(Impl("ours-1t+2w-mm", 1, {"fwd": forward_mm}, workers=2, mm_only=True))
+        other = "onednn" if not default_onednn else "mm"
+        impls.append(
+            Impl(
+                f"ours-1t+2w-{other}",
+                1,
+                {"fwd": forward_other_kernel},
+                workers=2,
+                other_kernel=other,
+            )
+        )
     return impls
 
 
@@ -897,7 +918,8 @@ def describe(impl: Impl, device: str = "cpu") -> str:
     """How a network configuration runs, in words."""
     if device != "cpu":
         return device
-    mm = ", torch.mm products" if impl.mm_only else ""
+    names = {"mm": "torch.mm", "onednn": "oneDNN"}
+    mm = f", {names[impl.other_kernel]} products" if impl.other_kernel else ""
     if impl.workers > 1:
         return f"{impl.threads} thread + {impl.workers} product workers{mm}"
     return f"{impl.threads} thread(s){mm}"
@@ -907,6 +929,76 @@ def _row(n: int, layer: tuple[int, int, int], impl: Impl, t: dict[str, float]) -
     name = f"{layer[0]}->{layer[1]} k{layer[2]}"
     cells = " ".join(f"{t[p]:9.2f}" if p in t else f"{'-':>9}" for p in PHASES)
     return f"{n:>6} {name:>13} {impl.name:>13} {cells}  {impl.note}"
+
+
+#: (rows, inner, columns) of products of the full-size model's layers, for ``--kernels``
+KERNEL_SHAPES = (
+    (16, 256, 1024),
+    (13, 256, 1024),
+    (64, 256, 256),
+    (256, 128, 128),
+    (1024, 256, 256),
+    (2058, 832, 128),
+    (2048, 64, 64),
+    (8192, 32, 32),
+    (4096, 32, 128),
+    (4096, 128, 32),
+    (512, 512, 512),
+    (64, 1024, 256),
+)
+
+
+def print_kernels(repeats: int) -> None:
+    """One-thread time of each :data:`KERNEL_SHAPES` product with ``torch.mm`` (MKL) and
+    with oneDNN's linear kernel on the plain and on the packed weight, interleaved in
+    ``repeats`` rounds, and the ratios to ``torch.mm``: the measurement behind the
+    processor's default kernel (``vinelpr.sparse.products.ONEDNN_DEFAULT_CAPABILITIES``)."""
+    linear = onednn_linear()
+    if linear is None:
+        print("this torch or processor has no oneDNN products to compare")
+        return
+    reorder = torch.ops.mkldnn._reorder_linear_weight
+    default = "oneDNN" if onednn_products() else "torch.mm"
+    print(
+        f"float32 products at 1 thread, us (medians of {repeats} interleaved rounds); "
+        f"the default kernel here: {default}"
+    )
+    print(
+        f"{'rows x inner @ inner x columns':>31}  {'torch.mm':>9}  {'oneDNN':>9}  "
+        f"{'packed':>9}  {'oneDNN/mm':>9}  {'packed/mm':>9}  {'mm GFLOP/s':>10}"
+    )
+    configure(1)
+    ratios = []
+    for m, k, n in KERNEL_SHAPES:
+        gen = torch.Generator().manual_seed(0)
+        a, w = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
+        packed = reorder(w.t().contiguous(), 64)
+        runs = {
+            "mm": lambda a=a, w=w: torch.mm(a, w),
+            "onednn": lambda a=a, w=w: linear(a, w.t(), None, "none", [], ""),
+            "packed": lambda a=a, p=packed: linear(a, p, None, "none", [], ""),
+        }
+        calls = max(5, int(2e8 / (m * k * n)))
+        times: dict[str, list[float]] = {name: [] for name in runs}
+        for run in runs.values():
+            run()
+        for _ in range(repeats):
+            for name, run in runs.items():
+                t0 = time.perf_counter()
+                for _ in range(calls):
+                    run()
+                times[name].append(1e6 * (time.perf_counter() - t0) / calls)
+        us = {name: statistics.median(found) for name, found in times.items()}
+        ratios.append(us["onednn"] / us["mm"])
+        print(
+            f"{f'{m} x {k} @ {k} x {n}':>31}  {us['mm']:9.1f}  {us['onednn']:9.1f}  "
+            f"{us['packed']:9.1f}  {us['onednn'] / us['mm']:8.2f}x  "
+            f"{us['packed'] / us['mm']:8.2f}x  {2 * m * k * n / us['mm'] / 1e3:10.0f}"
+        )
+    print(
+        f"oneDNN / torch.mm over the shapes: median {statistics.median(ratios):.2f}x "
+        f"(range {min(ratios):.2f}-{max(ratios):.2f}x)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -919,6 +1011,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-reference", action="store_true", help="skip the reference")
     parser.add_argument("--no-spconv-2t", action="store_true", help="skip spconv at 2 threads")
     parser.add_argument("--network-only", action="store_true", help="only the network figures")
+    parser.add_argument(
+        "--kernels",
+        action="store_true",
+        help="only torch.mm against oneDNN on products of the full-size model's shapes",
+    )
     parser.add_argument(
         "--device", default="cpu", help="device of the network figures (cuda needs --network-only)"
     )
@@ -933,11 +1030,17 @@ def main(argv: list[str] | None = None) -> int:
     threads_before = torch.get_num_threads()
     kept = apply_malloc_option(args.default_malloc)
     print(
-        f"torch {torch.__version__}, {os.cpu_count()} CPUs, load average "
+        f"torch {torch.__version__}, {os.cpu_count()} CPUs (capability "
+        f"{cpu_capability() or 'unknown'}; float32 products by default through "
+        f"{'oneDNN' if onednn_products() else 'torch.mm'}), load average "
         f"{', '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min); "
         f"medians of {repeats} interleaved rounds ({args.repeats_large} at 80k); times in ms; "
         + malloc_setting(kept)
     )
+    if args.kernels:
+        print_kernels(repeats)
+        torch.set_num_threads(threads_before)
+        return 0
     sp, why = load_spconv()
     if sp is None:
         print(f"spconv not available ({why}); install the 'bench' extra to compare with it")

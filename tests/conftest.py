@@ -46,3 +46,28 @@ one_torch_thread = pytest.fixture(name="one_torch_thread")(_one_torch_thread)
 one_torch_thread_per_module = pytest.fixture(scope="module", name="one_torch_thread_per_module")(
     _one_torch_thread
 )
+
+
+def _with_product_kernel(kernel: str) -> Iterator[str]:
+    """The sparse engine's float32 CPU products through ``kernel``, oneDNN (``onednn``;
+    skipped where this torch has none) or ``torch.mm`` (``mm``), whatever this processor's
+    default; restored afterwards."""
+    from vinelpr.sparse import products
+
+    if kernel == "onednn" and products.onednn_linear() is None:
+        pytest.skip("this torch or processor has no oneDNN products")
+    previous = products.set_onednn_products(kernel == "onednn")
+    yield kernel
+    products.set_onednn_products(previous)
+
+
+@pytest.fixture
+def onednn_products_on() -> Iterator[str]:
+    """oneDNN's products for one test (the default on AVX-512 processors only)."""
+    yield from _with_product_kernel("onednn")
+
+
+@pytest.fixture(params=["onednn", "mm"])
+def product_kernel(request: pytest.FixtureRequest) -> Iterator[str]:
+    """The test once with oneDNN's products and once with ``torch.mm``'s."""
+    yield from _with_product_kernel(request.param)

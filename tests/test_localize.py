@@ -100,11 +100,13 @@ def test_bundle_queries_equal_the_offline_pipeline(setup: dict[str, Path]) -> No
     localizer = Localizer.load(setup["bundle"], top_k=25)
     from vinelpr.sparse import products
 
+    packed = {id(w) for w in products._Packing.cache}
+    weights = [p for p in localizer.describer.model.parameters() if p.dim() == 3]
     if products.onednn_products() and products.packed_weights_on():
         # the products' packed weights are made at loading, not in the first scan
-        packed = {id(w) for w in products._Packing.cache}
-        weights = [p for p in localizer.describer.model.parameters() if p.dim() == 3]
         assert any(id(w) in packed for w in weights)
+    else:  # torch.mm computes the products (no AVX-512): no copy of any weight
+        assert not any(id(w) in packed for w in weights)
 
     queries = scans.where(run="run2")
     for row in range(0, len(queries), 9):

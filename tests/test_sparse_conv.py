@@ -679,7 +679,9 @@ def test_cuda_conv_matches_dense(k: int) -> None:
 
 
 @pytest.mark.parametrize("algorithm", ["auto", "pairs", "im2col", "col2im"])
-def test_two_product_workers_give_bit_identical_outputs(monkeypatch, algorithm: str) -> None:
+def test_two_product_workers_give_bit_identical_outputs(
+    monkeypatch, algorithm: str, product_kernel: str
+) -> None:
     from vinelpr.sparse import workers
 
     monkeypatch.setattr(workers, "MIN_SPLIT_WORK", 0)  # split even these small layers
@@ -759,7 +761,7 @@ def test_per_offset_forward_splits_its_output_blocks_over_two_workers(
     ("dtype", "c_in", "c_out"), [(torch.float64, 6, 5), (torch.float32, 64, 64)]
 )
 def test_the_centre_product_shares_the_joined_split_with_the_offsets(
-    monkeypatch, dtype: torch.dtype, c_in: int, c_out: int
+    monkeypatch, dtype: torch.dtype, c_in: int, c_out: int, product_kernel: str
 ) -> None:
     """With product workers on, a submanifold convolution whose offsets take the joined
     pass computes its centre product as the first item of the offsets' split: the
@@ -984,7 +986,9 @@ def test_reduced_precision_products_run_on_padded_rows() -> None:
     assert 37 % functional.PRODUCT_ROW_BUCKET  # the padded path was taken
 
 
-def test_packed_weights_are_made_at_preparation_and_keep_the_network_bits(monkeypatch) -> None:
+def test_packed_weights_are_made_at_preparation_and_keep_the_network_bits(
+    monkeypatch, onednn_products_on: str
+) -> None:
     """pack_conv_weights packs the weights of the convolutions whose per-offset products
     read packed copies (here the second 3x3x3 one; not the first, of one input channel,
     not the 1x1x1, not the 2x2x2 / 2 one of parent slots), so that the inference forward
@@ -993,7 +997,7 @@ def test_packed_weights_are_made_at_preparation_and_keep_the_network_bits(monkey
 
     from vinelpr.sparse import pack_conv_weights, products, set_packed_weights
 
-    if not (products.onednn_products() and products.packed_weights_on()):
+    if not products.packed_weights_on():
         pytest.skip("this torch cannot pack oneDNN weights")
     monkeypatch.setattr(products._Packing, "cache", WeakIdKeyDictionary())
     read = []

@@ -22,7 +22,9 @@ def _operands(m: int, k: int, n: int, seed: int) -> tuple[torch.Tensor, torch.Te
 
 
 @pytest.mark.parametrize("shape", [(13, 256, 96), (1077, 32, 128), (39, 96, 24), (1, 7, 3)])
-def test_products_equal_a_float64_reference(shape: tuple[int, int, int]) -> None:
+def test_products_equal_a_float64_reference(
+    shape: tuple[int, int, int], product_kernel: str
+) -> None:
     a, w = _operands(*shape, seed=0)
     reference = a.double() @ w.double()
     scale = float(reference.abs().max())
@@ -32,22 +34,37 @@ def test_products_equal_a_float64_reference(shape: tuple[int, int, int]) -> None
         assert float((result.double() - reference).abs().max()) <= 1e-5 * scale
 
 
-def test_a_products_rows_do_not_depend_on_how_many_rows_it_has() -> None:
+def test_a_products_rows_do_not_depend_on_how_many_rows_it_has(product_kernel: str) -> None:
     """The product workers split a product's rows in halves and offsets' rows in blocks:
-    given the whole product's row count, each part takes the whole's kernel and every
-    row comes out bit for bit as in the whole product."""
+    given the whole product's row count, each part of the rows of a buffer takes the
+    whole's kernel and every row comes out bit for bit as in the whole product, parts of
+    1-3 rows included (torch.mm multiplies a window of 4 rows for them; oneDNN pads), with
+    and without a given output and when added to one."""
+    from vinelpr.sparse.products import add_rows_product, rows_product
+
     for m, k, n in ((1077, 128, 32), (115, 192, 768), (40, 1024, 256), (2058, 125, 32)):
         a, w = _operands(m, k, n, seed=1)
         whole = product(a, w)
-        for cut in (1, m // 3, m // 2):
-            parts = [product(a[:cut], w, rows=m), product(a[cut:], w, rows=m)]
+        base = torch.randn(m, n, generator=torch.Generator().manual_seed(2))
+        added = add_rows_product(base.clone(), a, 0, m, w)
+        for cut in (1, 2, 3, m // 3, m // 2, m - 3, m - 1):
+            parts = [rows_product(a, 0, cut, w, rows=m), rows_product(a, cut, m, w, rows=m)]
             assert torch.equal(torch.cat(parts), whole)
+            into = torch.full_like(whole, float("nan"))
+            rows_product(a, 0, cut, w, rows=m, out=into[:cut])
+            rows_product(a, cut, m, w, rows=m, out=into[cut:])
+            assert torch.equal(into, whole)
+            sums = base.clone()
+            add_rows_product(sums[:cut], a, 0, cut, w, m)
+            add_rows_product(sums[cut:], a, cut, m, w, m)
+            assert torch.equal(sums, added)
+            if product_kernel == "onednn":  # its padding needs no neighbouring rows
+                parts = [product(a[:cut], w, rows=m), product(a[cut:], w, rows=m)]
+                assert torch.equal(torch.cat(parts), whole)
 
 
-def test_the_kernel_follows_the_products_size() -> None:
+def test_the_kernel_follows_the_products_size(onednn_products_on: str) -> None:
     """Small or thin products stay with torch.mm (faster there), large ones use oneDNN."""
-    if not onednn_products():
-        pytest.skip("this torch has no oneDNN")
     assert not uses_onednn(40, 128, 32)  # small: oneDNN's per-call cost dominates
     assert not uses_onednn(100_000, 8, 32)  # thin inner dimension
     assert uses_onednn(13, 256, 1024) and uses_onednn(1077, 32, 128)
@@ -68,7 +85,7 @@ def test_without_onednn_products_are_torch_mm_and_other_dtypes_always_are() -> N
     assert product(a[:0], w).shape == (0, 10)
 
 
-def test_onednn_is_used_when_this_torch_has_it() -> None:
+def test_onednn_is_found_when_this_torch_has_it() -> None:
     """On x86 CPU wheels of torch the probe finds oneDNN's linear primitive; a torch without
     one (or one that computes it wrong) falls back to torch.mm."""
     import platform
@@ -77,9 +94,35 @@ def test_onednn_is_used_when_this_torch_has_it() -> None:
         products.ONEDNN_MACHINES
     ):
         pytest.skip("this torch or processor has no oneDNN products")
-    assert onednn_linear() is not None and onednn_products()
+    assert onednn_linear() is not None
+    assert onednn_products() == products.onednn_by_default()
     a, w = _operands(9, 5, 4, seed=3)
     assert torch.allclose(onednn_mm(a, w, padded=False), a @ w, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("capability", "default"),
+    [("AVX512", True), ("avx512", True), ("AVX2", False), ("DEFAULT", False), ("", False)],
+)
+def test_onednn_is_the_default_only_on_processors_it_was_measured_faster_on(
+    monkeypatch: pytest.MonkeyPatch, capability: str, default: bool
+) -> None:
+    """oneDNN is the default kernel with AVX-512 (faster there than torch.mm), torch.mm
+    with AVX2 alone (faster there) and elsewhere (unmeasured); either can be chosen."""
+    if onednn_linear() is None:
+        pytest.skip("this torch or processor has no oneDNN products")
+    monkeypatch.setattr(products._State, "enabled", None)
+    monkeypatch.setattr(products._State, "linear", None)
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+    assert products.cpu_capability() == capability
+    assert products.onednn_by_default() is default
+    assert onednn_linear() is not None  # found either way
+    assert onednn_products() is default
+    a, w = _operands(600, 64, 96, seed=8)
+    assert uses_onednn(600, 64, 96) is default
+    assert set_onednn_products(not default) is default
+    assert onednn_products() is not default and uses_onednn(600, 64, 96) is not default
+    torch.testing.assert_close(product(a, w), a @ w, rtol=1e-4, atol=1e-4)
 
 
 @pytest.mark.parametrize("missing", ["onednn", "x86"])
@@ -99,11 +142,11 @@ def test_a_torch_without_onednn_falls_back(monkeypatch: pytest.MonkeyPatch, miss
     assert torch.equal(product(a, w), torch.mm(a, w))
 
 
-def test_onednn_products_run_on_a_few_padded_row_counts_without_changing_a_bit() -> None:
+def test_onednn_products_run_on_a_few_padded_row_counts_without_changing_a_bit(
+    onednn_products_on: str,
+) -> None:
     """oneDNN sets up a kernel per row count; its products run on zero-padded rows of a
     few sizes (8 per octave), and the real rows keep the bits of the unpadded product."""
-    if not onednn_products():
-        pytest.skip("this torch has no oneDNN")
     from vinelpr.sparse.products import padded_rows
 
     assert [padded_rows(m) for m in (1, 16, 17, 31, 32, 33, 100, 1077)] == [
@@ -116,13 +159,13 @@ def test_onednn_products_run_on_a_few_padded_row_counts_without_changing_a_bit()
         assert torch.equal(product(a, w), onednn_mm(a, w, padded=False))
 
 
-def test_rows_of_a_larger_buffer_pad_with_their_neighbours_bit_for_bit() -> None:
+def test_rows_of_a_larger_buffer_pad_with_their_neighbours_bit_for_bit(
+    onednn_products_on: str,
+) -> None:
     """onednn_rows multiplies a padded window of the buffer around the rows (forwards, or
     backwards at the buffer's end) instead of copying them next to zero rows: the rows
     come out bit for bit as the zero-padded product's, whatever the neighbours hold
     (NaN included), and a buffer without room falls back to the copy."""
-    if not onednn_products():
-        pytest.skip("this torch has no oneDNN")
     from vinelpr.sparse.products import onednn_linear, onednn_rows, padded_rows
 
     calls: list[tuple[int, int]] = []
@@ -154,7 +197,7 @@ def test_rows_of_a_larger_buffer_pad_with_their_neighbours_bit_for_bit() -> None
         assert torch.equal(whole, onednn_mm(rows_and_more[:m], w))
 
 
-def test_engine_scratch_rows_keep_the_products_bits() -> None:
+def test_engine_scratch_rows_keep_the_products_bits(product_kernel: str) -> None:
     """The convolutions gather rows into scratch buffers with room for the row padding;
     the rows after the gathered ones are zeroed before a product reads them (they may hold
     NaN), and the product of the gathered rows has the bits of theirs alone."""
@@ -241,11 +284,13 @@ def test_offset_products_keep_the_bits_of_rows_product(onednn: bool) -> None:
 
 
 def _packing_or_skip() -> None:
-    if not (products.onednn_products() and products.packed_weights_on()):
+    if not products.packed_weights_on():
         pytest.skip("this torch cannot pack oneDNN weights")
 
 
-def test_inference_products_read_packed_weights_with_the_bits_of_the_plain_ones() -> None:
+def test_inference_products_read_packed_weights_with_the_bits_of_the_plain_ones(
+    onednn_products_on: str,
+) -> None:
     """In inference mode OffsetProducts reads oneDNN's packed weights (made once, kept for
     the next forward) and gives every offset, at every row count, the bits of the plain
     weights' products; outside inference mode (the backward's views) it reads views."""
@@ -275,7 +320,9 @@ def test_inference_products_read_packed_weights_with_the_bits_of_the_plain_ones(
         )
 
 
-def test_packed_weights_follow_the_weights_and_can_be_turned_off() -> None:
+def test_packed_weights_follow_the_weights_and_can_be_turned_off(
+    onednn_products_on: str,
+) -> None:
     """A weight changed in place (an optimizer step, a loaded checkpoint) is packed again
     before its next inference-mode product; off, the products read the plain weights."""
     from vinelpr.sparse.products import OffsetProducts, packed_weights, set_packed_weights

@@ -57,12 +57,19 @@ def _commit(folder: Path) -> str:
 
 
 def _machine(threads: int) -> str:
+    """The report's machine line: processor, cores, their vector instructions and the
+    float32 product kernel they select (results differ in the last bits between kernels,
+    and training follows), GPU, threads and versions."""
     import torch
+
+    from vinelpr.sparse.products import cpu_capability, onednn_products
 
     cores = os.cpu_count() or 0
     device = "no GPU" if not torch.cuda.is_available() else torch.cuda.get_device_name(0)
+    kernel = "oneDNN" if onednn_products() else "torch.mm"
     return (
-        f"{platform.processor() or platform.machine()}, {cores} CPU cores, {device}; "
+        f"{platform.processor() or platform.machine()}, {cores} CPU cores "
+        f"({cpu_capability() or 'unknown'}; float32 products through {kernel}), {device}; "
         f"{threads} torch threads; Python {platform.python_version()}, torch {torch.__version__}"
     )
 

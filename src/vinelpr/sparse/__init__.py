@@ -4,10 +4,12 @@ Coordinates are (batch, x, y, z) integer voxel indices; at tensor stride ``s`` t
 multiples of ``s``. Layers share a per-batch coordinate manager that caches every
 coordinate set and kernel map, so a forward pass builds each map once. Only torch
 operations are used (sort, searchsorted, index_select, index_add_, mm), so the same code
-runs on CPU and CUDA; on the CPU the float32 matrix products go through oneDNN's linear
-primitive, which torch's CPU wheel carries, when it is there (:mod:`.products`;
-``set_onednn_products(False)``: ``torch.mm``), reading packed copies of the weights in
-inference mode (``set_packed_weights(False)``: the weights as they are).
+runs on CPU and CUDA; on a CPU with AVX-512 the float32 matrix products go through
+oneDNN's linear primitive, which torch's CPU wheel carries, when it is there, and through
+``torch.mm`` (MKL) on other processors, where it was as fast or faster (:mod:`.products`;
+``set_onednn_products(True | False)`` chooses), reading packed copies of the weights in
+inference mode when oneDNN computes them (``set_packed_weights(False)``: the weights as
+they are).
 
 Results are reproducible bit for bit on a given device and thread count: no scatter of a
 convolution writes a row twice within one operation, so nothing depends on scheduling or

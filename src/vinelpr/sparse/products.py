@@ -25,7 +25,16 @@ small self-test on first use, and ``torch.mm`` otherwise (small or thin products
 other dtypes, other builds and processors). The weight gradients of the backward passes
 (``x^T @ grad``, a long inner dimension) stay with ``torch.mm``, which ran them faster in
 most measured shapes.
-:func:`set_onednn_products` turns it off (the comparisons of the benchmarks).
+
+oneDNN is the default only where the processor's vector instructions are among
+:data:`ONEDNN_DEFAULT_CAPABILITIES` (AVX-512). On an AMD EPYC with AVX2 and no AVX-512,
+MKL's sgemm ran near that core's peak (up to 92 GFLOP/s at one thread) and oneDNN took
+0.92x-1.38x its time per product (median 1.10x over 12 of the full-size model's shapes,
+``bench_sparse.py --kernels``), and the full-size forward 1.12x-1.17x (three runs over 39
+distinct simulated scan pairs, ``bench_localize.py --compare-products``); there
+``torch.mm`` is the default. :func:`set_onednn_products` chooses either kernel (the comparisons of
+the benchmarks); the two give the same results up to float32 rounding, not the same
+bits.
 
 In inference mode, the per-offset products of a convolution (:class:`OffsetProducts`)
 read oneDNN's packed copies of the weights (:func:`packed_weights`), made once per
@@ -49,6 +58,9 @@ from torch.utils.weak import WeakIdKeyDictionary
 __all__ = [
     "OffsetProducts",
     "add_rows_product",
+    "cpu_capability",
+    "mm_rows",
+    "onednn_by_default",
     "onednn_linear",
     "onednn_mm",
     "onednn_products",
@@ -100,8 +112,32 @@ def onednn_linear() -> Any:
     lacks it (probed once)."""
     if _State.enabled is None:
         _State.linear = _probe()
-        _State.enabled = _State.linear is not None
+        _State.enabled = _State.linear is not None and onednn_by_default()
     return _State.linear
+
+
+#: The vector capabilities of the processor (as ``torch.backends.cpu.get_cpu_capability()``
+#: names them; a name that starts with one of these) on which oneDNN is the default kernel
+#: of the float32 products, because it was measured faster there than ``torch.mm``: AVX-512
+#: (an AMD EPYC, 1.35x-2.4x per product). On AVX2 alone ``torch.mm`` was faster (see the
+#: module docstring); other capabilities are unmeasured and keep ``torch.mm``.
+ONEDNN_DEFAULT_CAPABILITIES = ("AVX512",)
+
+
+def cpu_capability() -> str:
+    """The vector instructions torch's CPU kernels use on this processor (``AVX512``,
+    ``AVX2``, ``DEFAULT``, ...), or an empty string when this torch does not say."""
+    try:
+        return str(torch.backends.cpu.get_cpu_capability())
+    except (AttributeError, RuntimeError):
+        return ""
+
+
+def onednn_by_default() -> bool:
+    """Whether this processor's capability (:func:`cpu_capability`) makes oneDNN the
+    default product kernel (:data:`ONEDNN_DEFAULT_CAPABILITIES`) where it is available."""
+    capability = cpu_capability().upper()
+    return any(capability.startswith(name) for name in ONEDNN_DEFAULT_CAPABILITIES)
 
 
 def onednn_products() -> bool:
@@ -206,8 +242,8 @@ def pack_weights(weights: Iterable[Tensor]) -> int:
 
 
 def set_onednn_products(enabled: bool) -> bool:
-    """Run float32 CPU products through oneDNN (when available) or ``torch.mm``; returns
-    the previous setting."""
+    """Run float32 CPU products through oneDNN (when available) or ``torch.mm``, whatever
+    the processor's default (:func:`onednn_by_default`); returns the previous setting."""
     previous = onednn_products()
     _State.enabled = bool(enabled) and onednn_linear() is not None
     return previous
@@ -317,7 +353,7 @@ def rows_product(
     if _takes(source, w, stop - start if rows is None else rows):
         result = onednn_rows(source, start, stop, w)
         return result if out is None else out.copy_(result)
-    return torch.mm(source[start:stop], w, out=out)
+    return mm_rows(source, start, stop, w, out)
 
 
 def add_rows_product(
@@ -327,7 +363,44 @@ def add_rows_product(
     when it is ``torch.mm``)."""
     if _takes(source, w, stop - start if rows is None else rows):
         return out.add_(onednn_rows(source, start, stop, w))
-    return out.addmm_(source[start:stop], w)
+    first = _mm_window(source, start, stop)
+    if first is None:
+        return out.addmm_(source[start:stop], w)
+    window = out.new_zeros((MM_MIN_ROWS, out.shape[1]))
+    window[start - first : stop - first] = out
+    window.addmm_(source[first : first + MM_MIN_ROWS], w)
+    return out.copy_(window[start - first : stop - first])
+
+
+#: ``torch.mm`` on the CPU (MKL) computes products of 1-3 rows on another path than longer
+#: ones, with other bits; from 4 rows up a row's result does not depend on the call's
+#: other rows (measured on 13 shapes at one thread, float32 and float64). The products of
+#: fewer rows that a convolution splits off a larger one (a block's or a half's share of an
+#: offset, over the product workers) run on a window of this many rows of their source
+#: instead (the neighbouring rows' results dropped), so that they keep the bits of the
+#: whole product.
+MM_MIN_ROWS = 4
+
+
+def _mm_window(source: Tensor, start: int, stop: int) -> int | None:
+    """The first row of the :data:`MM_MIN_ROWS`-row window of ``source`` that
+    ``torch.mm`` multiplies for the rows ``start:stop``, or None when they need none (at
+    least that many rows, none, a source without room, or not on the CPU)."""
+    rows, available = stop - start, source.shape[0]
+    if not 0 < rows < MM_MIN_ROWS or available < MM_MIN_ROWS or source.device.type != "cpu":
+        return None
+    return min(start, available - MM_MIN_ROWS)
+
+
+def mm_rows(source: Tensor, start: int, stop: int, w: Tensor, out: Tensor | None = None) -> Tensor:
+    """``source[start:stop] @ w`` through ``torch.mm``, on a window of
+    :data:`MM_MIN_ROWS` rows of ``source`` when there are fewer (see there); into ``out``
+    when given."""
+    first = _mm_window(source, start, stop)
+    if first is None:
+        return torch.mm(source[start:stop], w, out=out)
+    result = torch.mm(source[first : first + MM_MIN_ROWS], w)[start - first : stop - first]
+    return result if out is None else out.copy_(result)
 
 
 def onednn_rows(source: Tensor, start: int, stop: int, w: Tensor) -> Tensor:
@@ -399,4 +472,4 @@ class OffsetProducts:
         ):
             result = _linear_rows(source, start, stop, linear_weights[k])
             return result if out is None else out.copy_(result)
-        return torch.mm(source[start:stop], self.weights[k], out=out)
+        return mm_rows(source, start, stop, self.weights[k], out)
