@@ -61,6 +61,7 @@ from vinelpr.sparse import (
     sparse_quantize,
 )
 from vinelpr.sparse.products import (
+    PACKED_ROWS_HINT,
     cpu_capability,
     onednn_linear,
     onednn_mm,
@@ -948,6 +949,16 @@ KERNEL_SHAPES = (
 )
 
 
+def _repeated(run: Callable[[], object], calls: int) -> Callable[[], None]:
+    """``run`` called ``calls`` times in a row, as one timed sample."""
+
+    def calls_of_run() -> None:
+        for _ in range(calls):
+            run()
+
+    return calls_of_run
+
+
 def print_kernels(repeats: int) -> None:
     """One-thread time of each :data:`KERNEL_SHAPES` product with ``torch.mm`` (MKL) and
     with oneDNN's linear kernel on the plain and on the packed weight, interleaved in
@@ -967,28 +978,22 @@ def print_kernels(repeats: int) -> None:
         f"{'rows x inner @ inner x columns':>31}  {'torch.mm':>9}  {'oneDNN':>9}  "
         f"{'packed':>9}  {'oneDNN/mm':>9}  {'packed/mm':>9}  {'mm GFLOP/s':>10}"
     )
-    configure(1)
     ratios = []
     for m, k, n in KERNEL_SHAPES:
         gen = torch.Generator().manual_seed(0)
         a, w = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
-        packed = reorder(w.t().contiguous(), 64)
+        packed = reorder(w.t().contiguous(), PACKED_ROWS_HINT)
         runs = {
             "mm": lambda a=a, w=w: torch.mm(a, w),
             "onednn": lambda a=a, w=w: linear(a, w.t(), None, "none", [], ""),
             "packed": lambda a=a, p=packed: linear(a, p, None, "none", [], ""),
         }
-        calls = max(5, int(2e8 / (m * k * n)))
-        times: dict[str, list[float]] = {name: [] for name in runs}
-        for run in runs.values():
-            run()
-        for _ in range(repeats):
-            for name, run in runs.items():
-                t0 = time.perf_counter()
-                for _ in range(calls):
-                    run()
-                times[name].append(1e6 * (time.perf_counter() - t0) / calls)
-        us = {name: statistics.median(found) for name, found in times.items()}
+        calls = max(5, int(2e8 / (m * k * n)))  # per timed sample, so that small ones count
+        impls = [Impl(name, 1, {"fwd": _repeated(run, calls)}) for name, run in runs.items()]
+        us = {
+            name: 1e3 * found["fwd"] / calls
+            for name, found in interleaved(impls, ("fwd",), repeats).items()
+        }
         ratios.append(us["onednn"] / us["mm"])
         print(
             f"{f'{m} x {k} @ {k} x {n}':>31}  {us['mm']:9.1f}  {us['onednn']:9.1f}  "

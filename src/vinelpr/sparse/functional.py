@@ -295,26 +295,51 @@ def _joined(sides: _Sides, offsets: list[int], channels: int, x: Tensor) -> bool
     return rows * channels * x.element_size() <= JOINED_MAX_BYTES * threads
 
 
-def _pairs_forward_joined(
-    out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
-) -> None:
-    """One gather, a product per offset and one scatter (CPU ``index_add_`` adds
-    colliding rows one after another in index order: deterministic)."""
+def _joined_products(
+    x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int], centre: Tensor | None = None
+) -> tuple[list[Tensor], Tensor]:
+    """The joined pass's products: one gather, then a product per offset (each offset's
+    rows padded with its neighbours', no copy), shared over the product workers, led by
+    ``x @ centre`` when given; returns them in that order and the outputs they add to."""
     _, c_in, c_out = weight.shape
     in_idx, out_idx, bounds = sides.joined(tuple(offsets))
     n = in_idx.numel()
     g = _gather(x, in_idx, x.new_empty((n, c_in)))
-    # each offset's rows are padded with its neighbours' (no copy), its products joined
-    results: list[Tensor] = [g] * len(offsets)
     multiply = _offset_products(weight, g)
+    first = 0 if centre is None else 1  # the item of the first offset
+
+    def product(j: int) -> Tensor:
+        if j < first:
+            return forward_rows(x, 0, x.shape[0], centre)
+        i = j - first
+        return multiply(g, bounds[i], bounds[i + 1], offsets[i])
+
+    results: list[Tensor] = [g] * (first + len(offsets))
 
     def products(items: Sequence[int]) -> None:
         for j in items:
-            results[j] = multiply(g, bounds[j], bounds[j + 1], offsets[j])
+            results[j] = product(j)
 
-    run_split(products, range(len(offsets)), n * c_in * c_out)
+    rows = n + (x.shape[0] if first else 0)
+    run_split(products, range(len(results)), rows * c_in * c_out)
+    return results, out_idx
+
+
+def _scatter_joined(out: Tensor, out_idx: Tensor, results: list[Tensor]) -> None:
+    """Add the joined offsets' products to their outputs in one scatter (CPU
+    ``index_add_`` adds colliding rows one after another in index order:
+    deterministic)."""
     y = results[0] if len(results) == 1 else torch.cat(results)
     out.index_add_(0, out_idx, _accumulate(out, y))
+
+
+def _pairs_forward_joined(
+    out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
+) -> None:
+    """One gather, a product per offset and one scatter (:func:`_joined_products`,
+    :func:`_scatter_joined`)."""
+    results, out_idx = _joined_products(x, weight, sides, offsets)
+    _scatter_joined(out, out_idx, results)
 
 
 def _centre_and_pairs_joined(
@@ -328,28 +353,9 @@ def _centre_and_pairs_joined(
     then one scatter of the offsets' products. The same bits as the centre product in
     halves followed by :func:`_pairs_forward_joined` (a product's rows do not depend on
     how many rows it has): forward 0.956x-0.958x on distinct demo scans."""
-    _, c_in, c_out = weight.shape
-    in_idx, out_idx, bounds = sides.joined(tuple(offsets))
-    n = in_idx.numel()
-    g = _gather(x, in_idx, x.new_empty((n, c_in)))
-    multiply = _offset_products(weight, g)
-    centre = weight[ident]
-
-    def product(j: int) -> Tensor:
-        if j == 0:
-            return forward_rows(x, 0, x.shape[0], centre)
-        return multiply(g, bounds[j - 1], bounds[j], offsets[j - 1])
-
-    results: list[Tensor] = [x] * (len(offsets) + 1)
-
-    def products(items: Sequence[int]) -> None:
-        for j in items:
-            results[j] = product(j)
-
-    run_split(products, range(len(offsets) + 1), (x.shape[0] + n) * c_in * c_out)
+    results, out_idx = _joined_products(x, weight, sides, offsets, centre=weight[ident])
     out = _accumulate_as(results[0], dtype)
-    y = results[1] if len(offsets) == 1 else torch.cat(results[1:])
-    out.index_add_(0, out_idx, _accumulate(out, y))
+    _scatter_joined(out, out_idx, results[1:])
     return out
 
 

@@ -32,9 +32,9 @@ MKL's sgemm ran near that core's peak (up to 92 GFLOP/s at one thread) and oneDN
 0.92x-1.38x its time per product (median 1.10x over 12 of the full-size model's shapes,
 ``bench_sparse.py --kernels``), and the full-size forward 1.12x-1.17x (three runs over 39
 distinct simulated scan pairs, ``bench_localize.py --compare-products``); there
-``torch.mm`` is the default. :func:`set_onednn_products` chooses either kernel (the comparisons of
-the benchmarks); the two give the same results up to float32 rounding, not the same
-bits.
+``torch.mm`` is the default. :func:`set_onednn_products` chooses either kernel (the
+comparisons of the benchmarks); the two give the same results up to float32 rounding,
+not the same bits.
 
 In inference mode, the per-offset products of a convolution (:class:`OffsetProducts`)
 read oneDNN's packed copies of the weights (:func:`packed_weights`), made once per
@@ -233,10 +233,12 @@ def pack_weights(weights: Iterable[Tensor]) -> int:
     per-offset products take oneDNN (an inner dimension of at least
     :data:`ONEDNN_MIN_INNER`) now, so that the first inference-mode forward does not (the
     full-size model's take about 0.2 s); returns how many were packed."""
+    if not onednn_products():
+        return 0
     count = 0
     with torch.inference_mode():
         for weight in weights:
-            if weight.dim() == 3 and weight.shape[1] >= ONEDNN_MIN_INNER and onednn_products():
+            if weight.dim() == 3 and weight.shape[1] >= ONEDNN_MIN_INNER:
                 count += packed_weights(weight) is not None
     return count
 
