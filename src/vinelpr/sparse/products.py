@@ -28,9 +28,9 @@ most measured shapes.
 
 oneDNN is the default only where the processor's vector instructions are among
 :data:`ONEDNN_DEFAULT_CAPABILITIES` (AVX-512). On an AMD EPYC with AVX2 and no AVX-512,
-MKL's sgemm ran near that core's peak (up to 92 GFLOP/s at one thread) and oneDNN took
-0.92x-1.38x its time per product (median 1.10x over 12 of the full-size model's shapes,
-``bench_sparse.py --kernels``), and the full-size forward 1.12x-1.17x (three runs over 39
+MKL's sgemm ran near that core's peak (up to 88 GFLOP/s at one thread) and oneDNN took
+0.94x-1.37x its time per product (median 1.08x over 12 of the full-size model's shapes,
+``bench_sparse.py --kernels``), and the full-size forward 1.12x-1.19x (six runs over 39
 distinct simulated scan pairs, ``bench_localize.py --compare-products``); there
 ``torch.mm`` is the default. :func:`set_onednn_products` chooses either kernel (the
 comparisons of the benchmarks); the two give the same results up to float32 rounding,
