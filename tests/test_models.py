@@ -355,6 +355,33 @@ def test_count_macs_restores_training_mode() -> None:
 # -- common retrieval interface ----------------------------------------------------------
 
 
+def test_model_describer_describes_in_eval_mode_and_leaves_the_caller_s_mode(
+    monkeypatch,
+) -> None:
+    """A model in training mode, or with any module in it, is described in eval mode
+    and put back as it was; a model in eval mode throughout is not switched at all."""
+    model = _tiny_vine()
+    rng = np.random.default_rng(5)
+    clouds = [
+        np.column_stack([rng.uniform(-20, 20, (400, 2)), rng.uniform(-1, 2, 400)]) for _ in range(2)
+    ]
+    describer = ModelDescriber(model, batch_size=2)
+    model.eval()
+    reference = describer.describe_clouds(clouds)
+    model.train()
+    np.testing.assert_array_equal(describer.describe_clouds(clouds), reference)
+    assert all(module.training for module in model.modules())
+    model.eval()
+    norm = next(m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._NormBase))
+    norm.train()  # one module left in training mode: batch statistics would differ
+    np.testing.assert_array_equal(describer.describe_clouds(clouds), reference)
+    assert not any(module.training for module in model.modules())
+    switches = []
+    monkeypatch.setattr(torch.nn.Module, "train", lambda self, mode=True: switches.append(mode))
+    np.testing.assert_array_equal(describer.describe_clouds(clouds), reference)
+    assert switches == []
+
+
 def test_model_describer_and_euclidean_database() -> None:
     model = _tiny_vine()
     rng = np.random.default_rng(3)

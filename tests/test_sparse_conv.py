@@ -799,6 +799,49 @@ def test_the_centre_product_shares_the_joined_split_with_the_offsets(
     torch.testing.assert_close(split.double(), reference, rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.parametrize(
+    ("dtype", "c_in", "c_out"), [(torch.float64, 6, 5), (torch.float32, 64, 96)]
+)
+def test_a_transposed_slot_convolution_shares_its_offsets_products(
+    monkeypatch, dtype: torch.dtype, c_in: int, c_out: int, product_kernel: str
+) -> None:
+    """With product workers on, a kernel == stride transposed convolution whose products
+    take ``torch.mm`` multiplies its child offsets one by one, shared between the workers,
+    instead of in one batched product: the outputs equal the dense reference and, bit for
+    bit, one worker's (oneDNN multiplies every offset in one product: not split)."""
+    from vinelpr.sparse import workers
+
+    monkeypatch.setattr(workers, "MIN_SPLIT_WORK", 0)
+    shared = []
+    real_run_split = workers.run_split
+
+    def counting(run, items, work):
+        shared.append((len(items), workers.splits(len(items), work)))
+        return real_run_split(run, items, work)
+
+    monkeypatch.setattr("vinelpr.sparse.functional.run_split", counting)
+    coords = random_coords(47, (700, 500), extent=12, origin=-6)
+    pmap, coarse = build_parent_map(coords, 1, 2)
+    feats = feats_for(coarse.shape[0], c_in, 0).to(dtype)
+    weight = feats_for(8 * c_in, c_out, 1).view(8, c_in, c_out).to(dtype)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            serial = conv_slots(feats, weight, pmap, transposed=True)
+            assert shared == []  # one batched product
+            workers.set_product_workers(2)
+            split = conv_slots(feats, weight, pmap, transposed=True)
+    finally:
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+    by_offset = dtype == torch.float64 or product_kernel == "mm"
+    assert shared == ([(8, True)] if by_offset else [])
+    assert torch.equal(serial, split)
+    reference = dense_conv_transpose(coarse, feats.double(), weight.double(), 2, 2, 1, coords)
+    torch.testing.assert_close(split.double(), reference, rtol=1e-4, atol=1e-4)
+
+
 def test_a_forked_child_starts_with_one_product_worker() -> None:
     import multiprocessing
 

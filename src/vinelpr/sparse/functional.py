@@ -297,49 +297,41 @@ def _joined(sides: _Sides, offsets: list[int], channels: int, x: Tensor) -> bool
 
 def _joined_products(
     x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int], centre: Tensor | None = None
-) -> tuple[list[Tensor], Tensor]:
+) -> tuple[Tensor | None, Tensor, Tensor]:
     """The joined pass's products: one gather, then a product per offset (each offset's
-    rows padded with its neighbours', no copy), shared over the product workers, led by
-    ``x @ centre`` when given; returns them in that order and the outputs they add to."""
+    rows padded with its neighbours', no copy) written into its rows of one buffer, shared
+    over the product workers, led by ``x @ centre`` when given; returns that centre
+    product (or None), the buffer and the outputs its rows add to."""
     _, c_in, c_out = weight.shape
     in_idx, out_idx, bounds = sides.joined(tuple(offsets))
     n = in_idx.numel()
     g = _gather(x, in_idx, x.new_empty((n, c_in)))
+    joined = g.new_empty((n, c_out))  # the products, offset after offset (no cat)
     multiply = _offset_products(weight, g)
     first = 0 if centre is None else 1  # the item of the first offset
-
-    def product(j: int) -> Tensor:
-        if j < first:
-            return forward_rows(x, 0, x.shape[0], centre)
-        i = j - first
-        return multiply(g, bounds[i], bounds[i + 1], offsets[i])
-
-    results: list[Tensor] = [g] * (first + len(offsets))
+    found: list[Tensor | None] = [None]
 
     def products(items: Sequence[int]) -> None:
         for j in items:
-            results[j] = product(j)
+            if j < first:
+                found[0] = forward_rows(x, 0, x.shape[0], centre)
+                continue
+            s, e = bounds[j - first], bounds[j - first + 1]
+            multiply(g, s, e, offsets[j - first], out=joined[s:e])
 
     rows = n + (x.shape[0] if first else 0)
-    run_split(products, range(len(results)), rows * c_in * c_out)
-    return results, out_idx
-
-
-def _scatter_joined(out: Tensor, out_idx: Tensor, results: list[Tensor]) -> None:
-    """Add the joined offsets' products to their outputs in one scatter (CPU
-    ``index_add_`` adds colliding rows one after another in index order:
-    deterministic)."""
-    y = results[0] if len(results) == 1 else torch.cat(results)
-    out.index_add_(0, out_idx, _accumulate(out, y))
+    run_split(products, range(first + len(offsets)), rows * c_in * c_out)
+    return found[0], joined, out_idx
 
 
 def _pairs_forward_joined(
     out: Tensor, x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int]
 ) -> None:
-    """One gather, a product per offset and one scatter (:func:`_joined_products`,
-    :func:`_scatter_joined`)."""
-    results, out_idx = _joined_products(x, weight, sides, offsets)
-    _scatter_joined(out, out_idx, results)
+    """One gather, a product per offset and one scatter (:func:`_joined_products`; CPU
+    ``index_add_`` adds colliding rows one after another in index order:
+    deterministic)."""
+    _, joined, out_idx = _joined_products(x, weight, sides, offsets)
+    out.index_add_(0, out_idx, _accumulate(out, joined))
 
 
 def _centre_and_pairs_joined(
@@ -353,9 +345,10 @@ def _centre_and_pairs_joined(
     then one scatter of the offsets' products. The same bits as the centre product in
     halves followed by :func:`_pairs_forward_joined` (a product's rows do not depend on
     how many rows it has): forward 0.956x-0.958x on distinct demo scans."""
-    results, out_idx = _joined_products(x, weight, sides, offsets, centre=weight[ident])
-    out = _accumulate_as(results[0], dtype)
-    _scatter_joined(out, out_idx, results[1:])
+    centre, joined, out_idx = _joined_products(x, weight, sides, offsets, centre=weight[ident])
+    assert centre is not None
+    out = _accumulate_as(centre, dtype)
+    out.index_add_(0, out_idx, _accumulate(out, joined))
     return out
 
 
@@ -857,6 +850,25 @@ class SlotConv(Function):
         return gx, gw, None
 
 
+def _batched_offsets(x: Tensor, weight: Tensor) -> Tensor:
+    """``x @ weight[k]`` for every offset ``k``, (K, rows, columns): one batched product,
+    or with the product workers sharing, one ``torch.mm`` per offset into its slice, split
+    between them (the same bits as the batched product: it multiplies each offset's
+    matrix on its own, tested)."""
+    kv, c_in, c_out = weight.shape
+    work = kv * x.shape[0] * c_in * c_out
+    if not splits(kv, work):
+        return torch.bmm(x.expand(kv, *x.shape), weight)
+    out = x.new_empty((kv, x.shape[0], c_out))
+
+    def products(items: Sequence[int]) -> None:
+        for k in items:
+            torch.mm(x, weight[k], out=out[k])
+
+    run_split(products, range(kv), work)
+    return out
+
+
 class SlotConvTranspose(Function):
     """Kernel == stride transposed convolution (coarse -> fine) through parent slots."""
 
@@ -868,8 +880,7 @@ class SlotConvTranspose(Function):
         # oneDNN: one product of every child offset, faster despite the weight's reshuffled
         # copy; torch.mm: one batched product, without a copy of the weight
         if x.dtype == weight.dtype and not takes_onednn(x, kv * c_out):
-            x = x.contiguous()
-            y = torch.bmm(x.expand(kv, *x.shape), weight).view(-1, c_out)  # (K * n_coarse)
+            y = _batched_offsets(x.contiguous(), weight).view(-1, c_out)  # (K * n_coarse)
             rows = pmap.kidx * pmap.n_coarse + pmap.coarse_idx
             return _rows_read(y, rows, pmap)
         w = weight.permute(1, 0, 2).reshape(c_in, kv * c_out)
