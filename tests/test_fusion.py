@@ -18,7 +18,10 @@ from vinelpr.fusion import (
     fuse_livox_velodyne,
     pair_by_timestamp,
 )
+from vinelpr.fusion.early import point_range
+from vinelpr.geometry import transform_points
 from vinelpr.preprocess import EmptyCloudError, clean_cloud, voxel_downsample
+from vinelpr.preprocess.voxel import group_by_voxel
 
 VOXEL = 0.1
 
@@ -173,6 +176,68 @@ def test_n_sensor_call_with_two_bands_equals_two_sensor_call(seed: int, split: f
     )
     np.testing.assert_array_equal(general.points, pair.points)
     np.testing.assert_array_equal(general.source, pair.source)
+
+
+def _fusion_without_prefilter(clouds, extrinsics, bands, voxel, range_mode):
+    """Early fusion as METHOD.md states it, every cleaned point downsampled: per sensor
+    clean, downsample, transform, keep the centroids in its band; then the union
+    downsampled, each voxel's source its majority (ties to the lower index)."""
+    parts, sources = [], []
+    for index, (cloud, matrix, (r_min, r_max)) in enumerate(
+        zip(clouds, extrinsics, bands, strict=True)
+    ):
+        cleaned, _ = clean_cloud(cloud)
+        xyz = voxel_downsample(cleaned[:, :3], voxel)
+        if matrix is not None:
+            xyz = transform_points(xyz, matrix)
+        ranges = point_range(xyz, range_mode)
+        keep = (ranges >= r_min) & (ranges < r_max)
+        parts.append(xyz[keep])
+        sources.append(np.full(int(keep.sum()), index))
+    union, source = np.concatenate(parts), np.concatenate(sources)
+    groups = group_by_voxel(union, voxel)
+    votes = np.zeros((len(groups), len(clouds)), dtype=np.int64)
+    np.add.at(votes, (groups.inverse, source), 1)
+    return voxel_downsample(union, voxel, groups), votes.argmax(axis=1)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=cloud_seeds,
+    split=st.floats(2.0, 12.0),
+    voxel=st.sampled_from([0.05, 0.1, 0.3]),
+    range_mode=st.sampled_from(["xy", "xyz"]),
+)
+def test_points_far_outside_their_band_dropped_first_change_nothing(
+    seed: int, split: float, voxel: float, range_mode: str
+) -> None:
+    """The points that lie farther than a voxel's diagonal outside their sensor's band
+    are dropped before the downsampling: the fused cloud is, bit for bit, the one made
+    from every point, with many points around the band's edges in both frames."""
+    rng = np.random.default_rng(seed)
+    extrinsic = rotation_z(rng.uniform(-math.pi, math.pi), tuple(rng.uniform(-1, 1, 3)))
+    clouds = []
+    for spread in (20.0, 30.0):
+        cloud = random_cloud(rng, 1500, spread)
+        angle = rng.uniform(-math.pi, math.pi, 1500)
+        radius = split + rng.normal(0.0, 2 * voxel, 1500)  # around the edge, in this frame
+        cloud[:1500, 0], cloud[:1500, 1] = radius * np.cos(angle), radius * np.sin(angle)
+        clouds.append(np.vstack([cloud, random_cloud(rng, 1500, spread)]))
+    # the Velodyne's edge points around the split in the common frame as well
+    inverse = np.linalg.inv(extrinsic)
+    angle = rng.uniform(-math.pi, math.pi, 800)
+    radius = split + rng.normal(0.0, 2 * voxel, 800)
+    ring = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), np.zeros(800)])
+    ring = transform_points(ring, inverse).astype(np.float32)
+    clouds[1] = np.vstack([clouds[1], np.hstack([ring, np.ones((800, 1), np.float32)])])
+    bands = [(0.0, split), (split, math.inf)]
+    fused = early_fusion(
+        clouds, [None, extrinsic], bands, voxel, range_mode=range_mode, names=["l", "v"]
+    )
+    points, source = _fusion_without_prefilter(clouds, [None, extrinsic], bands, voxel, range_mode)
+    np.testing.assert_array_equal(fused.points, points)
+    np.testing.assert_array_equal(fused.source, source)
+    assert 0 < (fused.source == 1).sum() < len(fused)
 
 
 def test_three_sensor_bands_and_counts() -> None:

@@ -70,13 +70,14 @@ class VoxelGroups:
 
 
 def _sort_keys(keys: np.ndarray) -> np.ndarray:
-    """Argsort of non-negative int64 keys (fast path packs the point index in low bits)."""
+    """Stable argsort of non-negative int64 keys (the points of a voxel stay in input
+    order; fast path packs the point index in low bits)."""
     n = keys.shape[0]
     index_bits = max(int(n - 1).bit_length(), 1)
     if n and int(keys.max()) < (1 << (62 - index_bits)):
         packed = np.sort((keys << index_bits) | np.arange(n, dtype=np.int64))
         return packed & ((1 << index_bits) - 1)
-    return np.argsort(keys)
+    return np.argsort(keys, kind="stable")
 
 
 def group_by_voxel(xyz: np.ndarray, voxel_size: float) -> VoxelGroups:
