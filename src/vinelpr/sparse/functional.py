@@ -857,7 +857,7 @@ def _batched_offsets(x: Tensor, weight: Tensor) -> Tensor:
     matrix on its own, tested)."""
     kv, c_in, c_out = weight.shape
     work = kv * x.shape[0] * c_in * c_out
-    if not splits(kv, work):
+    if x.device.type != "cpu" or not splits(kv, work):
         return torch.bmm(x.expand(kv, *x.shape), weight)
     out = x.new_empty((kv, x.shape[0], c_out))
 
