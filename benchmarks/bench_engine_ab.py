@@ -227,6 +227,13 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [p for p in phases if p not in PHASES]
     if unknown or args.rounds < 1:
         parser.error(f"unknown phases {unknown}" if unknown else "--rounds must be >= 1")
+    if args.scans:
+        from vinelpr.sim.presets import PRESETS
+
+        if args.scans not in PRESETS:
+            parser.error(
+                f"--scans: unknown simulator preset {args.scans!r}; one of {sorted(PRESETS)}"
+            )
     kept = apply_malloc_option(args.default_malloc)
     with tempfile.TemporaryDirectory(prefix="vinelpr-ab-") as tmp:
         extract_baseline(args.baseline, Path(tmp))
