@@ -118,28 +118,14 @@ def fused_scans(preset: str, count: int) -> list[np.ndarray]:
     fused as the ``Localizer`` fuses a query (this checkout's fusion)."""
     from bench_localize import dataset_pairs
     from vinelpr.config import FusionConfig
-    from vinelpr.fusion import fuse_livox_velodyne
+    from vinelpr.localize.localizer import fuse_query
     from vinelpr.sim import simulate
 
-    fusion = FusionConfig()
     with tempfile.TemporaryDirectory(prefix="vinelpr-ab-scans-") as folder:
         simulate(preset=preset, seed=0, out=folder, workers=1, progress=False)
         pairs, extrinsic = dataset_pairs(folder, count)
-    clouds = []
-    for livox, velodyne in pairs:
-        fused = fuse_livox_velodyne(
-            livox,
-            velodyne,
-            extrinsic,
-            split_range=fusion.split_range,
-            voxel_size=fusion.voxel_size,
-            range_mode=fusion.range_mode,
-            min_range=fusion.min_range,
-            max_range=fusion.max_range,
-        ).points.astype(np.float32)
-        # the map's scans are read back from .npz files, which adds a zero intensity
-        clouds.append(np.hstack([fused, np.zeros((len(fused), 1), np.float32)]))
-    return clouds
+    fusion = FusionConfig()
+    return [fuse_query(livox, velodyne, extrinsic, fusion) for livox, velodyne in pairs]
 
 
 def scan_describer(package: str, state: dict[str, torch.Tensor]) -> tuple[object, Callable]:

@@ -37,7 +37,7 @@ def speed(args: argparse.Namespace) -> None:
     import torch
 
     from vinelpr.config import FusionConfig
-    from vinelpr.fusion import fuse_livox_velodyne
+    from vinelpr.fusion import fuse_pair
     from vinelpr.models import ModelDescriber, build_model
     from vinelpr.models.fold import fold_batchnorm
     from vinelpr.models.precision import native_bfloat16, set_product_precision
@@ -51,19 +51,7 @@ def speed(args: argparse.Namespace) -> None:
     else:
         pairs, extrinsic = simulated_pairs("tiny", wanted)
     fusion = FusionConfig()
-    clouds = [
-        fuse_livox_velodyne(
-            livox,
-            velodyne,
-            extrinsic,
-            split_range=fusion.split_range,
-            voxel_size=fusion.voxel_size,
-            range_mode=fusion.range_mode,
-            min_range=fusion.min_range,
-            max_range=fusion.max_range,
-        ).points
-        for livox, velodyne in pairs
-    ]
+    clouds = [fuse_pair(livox, velodyne, extrinsic, fusion).points for livox, velodyne in pairs]
     model, _ = fold_batchnorm(build_model("minkunext_vine").eval())
     describer = ModelDescriber(model, batch_size=1)
     times: dict[str, list[float]] = {"float32": [], "bfloat16": []}

@@ -6,6 +6,7 @@ from vinelpr.fusion.early import (
     RangeBand,
     early_fusion,
     fuse_livox_velodyne,
+    fuse_pair,
     point_range,
 )
 from vinelpr.fusion.pairing import ScanPairing, pair_by_timestamp
@@ -17,6 +18,7 @@ __all__ = [
     "ScanPairing",
     "early_fusion",
     "fuse_livox_velodyne",
+    "fuse_pair",
     "pair_by_timestamp",
     "point_range",
 ]

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vinelpr.config import FusionConfig
 from vinelpr.errors import VinelprError
 from vinelpr.geometry import check_rigid_transform, transform_points
 from vinelpr.preprocess.clean import CleanReport, EmptyCloudError, clean_cloud, horizontal_range
@@ -31,6 +32,7 @@ __all__ = [
     "RangeBand",
     "early_fusion",
     "fuse_livox_velodyne",
+    "fuse_pair",
     "point_range",
 ]
 
@@ -232,4 +234,20 @@ def fuse_livox_velodyne(
         max_range=max_range,
         range_mode=range_mode,
         names=["livox", "velodyne"],
+    )
+
+
+def fuse_pair(
+    livox: np.ndarray, velodyne: np.ndarray, T_common_velodyne: np.ndarray, config: FusionConfig
+) -> FusedCloud:
+    """:func:`fuse_livox_velodyne` with the bands, grid and range limits of ``config``."""
+    return fuse_livox_velodyne(
+        livox,
+        velodyne,
+        T_common_velodyne,
+        split_range=config.split_range,
+        voxel_size=config.voxel_size,
+        range_mode=config.range_mode,
+        min_range=config.min_range,
+        max_range=config.max_range,
     )

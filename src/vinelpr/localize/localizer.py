@@ -33,7 +33,7 @@ import numpy as np
 
 from vinelpr.config import FusionConfig
 from vinelpr.errors import VinelprError
-from vinelpr.fusion import fuse_livox_velodyne
+from vinelpr.fusion import fuse_pair
 from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle
 from vinelpr.localize.latency import StageLatency, stopwatch
 from vinelpr.models import DescriptorSpec, ModelDescriber
@@ -56,6 +56,7 @@ __all__ = [
     "Localizer",
     "Match",
     "Query",
+    "fuse_query",
     "inference_threads",
     "set_inference_threads",
 ]
@@ -70,6 +71,15 @@ DEFAULT_TOP_K = 10
 #: and loses 5-66x (``benchmarks/bench_localize.py --load 2``).
 DEFAULT_THREADS = 1
 DEFAULT_PRODUCT_WORKERS = 2
+
+
+def fuse_query(
+    livox: np.ndarray, velodyne: np.ndarray, T_livox_velodyne: np.ndarray, fusion: FusionConfig
+) -> np.ndarray:
+    """The fused (K, 4) cloud (x, y, z, 0) of a query pair, as a fused map's scans were
+    made: those were read back from their .npz files, which adds a zero intensity."""
+    points = fuse_pair(livox, velodyne, T_livox_velodyne, fusion).points.astype(np.float32)
+    return np.hstack([points, np.zeros((len(points), 1), dtype=np.float32)])
 
 
 @dataclass(frozen=True)
@@ -287,21 +297,10 @@ class Localizer:
 
     def fuse(self, livox: np.ndarray, velodyne: np.ndarray) -> np.ndarray:
         """The fused (K, 4) cloud (x, y, z, 0) of a pair, as the map's fused scans were made."""
-        fusion = self.fusion
-        assert fusion is not None and self.extrinsic is not None
-        fused = fuse_livox_velodyne(
-            _as_cloud(livox, "livox"),
-            _as_cloud(velodyne, "velodyne"),
-            self.extrinsic,
-            split_range=fusion.split_range,
-            voxel_size=fusion.voxel_size,
-            range_mode=fusion.range_mode,
-            min_range=fusion.min_range,
-            max_range=fusion.max_range,
+        assert self.fusion is not None and self.extrinsic is not None
+        return fuse_query(
+            _as_cloud(livox, "livox"), _as_cloud(velodyne, "velodyne"), self.extrinsic, self.fusion
         )
-        points = fused.points.astype(np.float32)
-        # The map scans were read back from their .npz files, which adds a zero intensity.
-        return np.hstack([points, np.zeros((len(points), 1), dtype=np.float32)])
 
     def _query_cloud(
         self, livox: Any, velodyne: Any, cloud: Any, times: dict[str, float]
