@@ -715,6 +715,25 @@ def test_two_product_workers_give_bit_identical_outputs(
         workers.set_product_workers(3)
 
 
+def _one_worker_then_two(run, between=lambda: None):
+    """``run()`` in inference mode on one torch thread with one product worker, then
+    ``between()``, then ``run()`` with two product workers: both outputs."""
+    from vinelpr.sparse import workers
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            serial = run()
+            between()
+            workers.set_product_workers(2)
+            split = run()
+    finally:
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+    return serial, split
+
+
 @pytest.mark.parametrize("transposed", [False, True])
 def test_per_offset_forward_splits_its_output_blocks_over_two_workers(
     monkeypatch, transposed: bool
@@ -739,17 +758,9 @@ def test_per_offset_forward_splits_its_output_blocks_over_two_workers(
     kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
     feats = feats_for(coords.shape[0], 6, 0)
     weight = feats_for(27 * 6, 5, 1).view(27, 6, 5)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with torch.inference_mode():
-            serial = sparse_conv(feats, weight, kmap, transposed, "pairs", "pairs")
-            workers.set_product_workers(2)
-            groups.clear()
-            split = sparse_conv(feats, weight, kmap, transposed, "pairs", "pairs")
-    finally:
-        workers.set_product_workers(1)
-        torch.set_num_threads(before)
+    serial, split = _one_worker_then_two(
+        lambda: sparse_conv(feats, weight, kmap, transposed, "pairs", "pairs"), groups.clear
+    )
     assert groups == [1 if transposed else 2]
     assert torch.equal(serial, split)
     # transposed over a submanifold map: the convolution with the mirrored kernel
@@ -782,17 +793,13 @@ def test_the_centre_product_shares_the_joined_split_with_the_offsets(
     kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
     feats = feats_for(coords.shape[0], c_in, 0).to(dtype)
     weight = feats_for(27 * c_in, c_out, 1).view(27, c_in, c_out).to(dtype)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with torch.inference_mode():
-            serial = sparse_conv(feats, weight, kmap, False, "pairs", "pairs")
-            assert merged == []
-            workers.set_product_workers(2)
-            split = sparse_conv(feats, weight, kmap, False, "pairs", "pairs")
-    finally:
-        workers.set_product_workers(1)
-        torch.set_num_threads(before)
+
+    def none_merged() -> None:
+        assert merged == []
+
+    serial, split = _one_worker_then_two(
+        lambda: sparse_conv(feats, weight, kmap, False, "pairs", "pairs"), none_merged
+    )
     assert merged == [26]  # every offset but the centre has pairs here
     assert torch.equal(serial, split)
     reference = dense_conv(coords, feats.double(), weight.double(), 3, 1, 1, coords)
@@ -824,17 +831,13 @@ def test_a_transposed_slot_convolution_shares_its_offsets_products(
     pmap, coarse = build_parent_map(coords, 1, 2)
     feats = feats_for(coarse.shape[0], c_in, 0).to(dtype)
     weight = feats_for(8 * c_in, c_out, 1).view(8, c_in, c_out).to(dtype)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with torch.inference_mode():
-            serial = conv_slots(feats, weight, pmap, transposed=True)
-            assert shared == []  # one batched product
-            workers.set_product_workers(2)
-            split = conv_slots(feats, weight, pmap, transposed=True)
-    finally:
-        workers.set_product_workers(1)
-        torch.set_num_threads(before)
+
+    def one_batched_product() -> None:
+        assert shared == []
+
+    serial, split = _one_worker_then_two(
+        lambda: conv_slots(feats, weight, pmap, transposed=True), one_batched_product
+    )
     by_offset = dtype == torch.float64 or product_kernel == "mm"
     assert shared == ([(8, True)] if by_offset else [])
     assert torch.equal(serial, split)
