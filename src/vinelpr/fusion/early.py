@@ -82,13 +82,21 @@ class FusedCloud:
         return np.bincount(self.source, minlength=max(size, 1))
 
 
+def _range_axes(range_mode: str) -> int:
+    """How many coordinates the range of ``range_mode`` spans: 2 (``"xy"``) or 3
+    (``"xyz"``)."""
+    if range_mode == "xy":
+        return 2
+    if range_mode == "xyz":
+        return 3
+    raise FusionError(f"range_mode must be 'xy' or 'xyz', got {range_mode!r}")
+
+
 def point_range(xyz: np.ndarray, range_mode: str = "xy") -> np.ndarray:
     """Range of each point: horizontal (``"xy"``) or 3-D (``"xyz"``)."""
-    if range_mode == "xy":
+    if _range_axes(range_mode) == 2:
         return horizontal_range(xyz)
-    if range_mode == "xyz":
-        return np.linalg.norm(xyz[:, :3], axis=1)
-    raise FusionError(f"range_mode must be 'xy' or 'xyz', got {range_mode!r}")
+    return np.linalg.norm(xyz[:, :3], axis=1)
 
 
 def _as_band(band: RangeBand | Sequence[float]) -> RangeBand:
@@ -180,13 +188,13 @@ def _near_band(
     downsampling most of a sensor's points outside its band (83 % of a VLP-16's in the
     simulated vineyard lie within 10 m). The squared ranges are computed column by
     column in float64 (about 0.1 ms for 15,000 points)."""
-    if range_mode not in ("xy", "xyz"):
-        raise FusionError(f"range_mode must be 'xy' or 'xyz', got {range_mode!r}")
+    axes = _range_axes(range_mode)
     if (band.r_min <= 0.0 and math.isinf(band.r_max)) or len(xyz) == 0:
         return xyz
-    columns = [xyz[:, axis].astype(np.float64) for axis in range(3)]
+    # the extrinsic mixes all three coordinates into each of the common frame's
+    columns = [xyz[:, axis].astype(np.float64) for axis in range(3 if matrix is not None else axes)]
     squared = np.zeros(len(xyz))
-    for axis in range(2 if range_mode == "xy" else 3):
+    for axis in range(axes):
         if matrix is None:
             value = columns[axis]
         else:
