@@ -237,11 +237,11 @@ def main() -> None:
         set_onednn_products(args.onednn)
     if args.plain_weights:
         set_packed_weights(False)
-    packed = onednn_products() and packed_weights_on() and args.precision == "float32"
     kernel = ""  # the float32 products' kernel, for the header
-    if args.precision == "float32":
-        kernel = " (oneDNN, packed weights)" if packed else " (oneDNN)"
-        kernel = kernel if onednn_products() else " (torch.mm)"
+    if args.precision == "float32" and not onednn_products():
+        kernel = " (torch.mm)"
+    elif args.precision == "float32":
+        kernel = " (oneDNN, packed weights)" if packed_weights_on() else " (oneDNN)"
     torch.manual_seed(0)
     found, extrinsic = simulated_pairs(args.preset, args.pairs + max(args.warmup, 0))
     pairs, warmup = found[: args.pairs], found[args.pairs :]

@@ -878,7 +878,8 @@ class SlotConvTranspose(Function):
         ctx.save_for_backward(x, weight)
         ctx.pmap = pmap
         # oneDNN: one product of every child offset, faster despite the weight's reshuffled
-        # copy; torch.mm: one batched product, without a copy of the weight
+        # copy; torch.mm: a product per child offset (batched, or shared over the product
+        # workers), without a copy of the weight
         if x.dtype == weight.dtype and not takes_onednn(x, kv * c_out):
             y = _batched_offsets(x.contiguous(), weight).view(-1, c_out)  # (K * n_coarse)
             rows = pmap.kidx * pmap.n_coarse + pmap.coarse_idx
