@@ -35,7 +35,7 @@ from vinelpr.datasets.layouts import Layout, RunId, layout_of
 from vinelpr.datasets.layouts.base import ROOT_METADATA
 from vinelpr.datasets.loader import load_dataset
 from vinelpr.errors import CalibrationError, DatasetError, VinelprError
-from vinelpr.fusion.early import fuse_livox_velodyne, point_range
+from vinelpr.fusion.early import fuse_pair, point_range
 from vinelpr.fusion.pairing import pair_by_timestamp
 from vinelpr.io import read_cloud
 from vinelpr.io.arrays import load_npz
@@ -98,22 +98,13 @@ def relative_extrinsic(extrinsics: dict[str, np.ndarray]) -> np.ndarray:
     return np.linalg.inv(common_livox) @ extrinsics["velodyne"]
 
 
-def _fuse_one(task: _PairTask, extrinsic: np.ndarray, config: dict) -> dict:
+def _fuse_one(task: _PairTask, extrinsic: np.ndarray, config: FusionConfig) -> dict:
     """Fuse one pair, write it atomically and return its statistics."""
-    fused = fuse_livox_velodyne(
-        read_cloud(task.livox),
-        read_cloud(task.velodyne),
-        extrinsic,
-        split_range=config["split_range"],
-        voxel_size=config["voxel_size"],
-        range_mode=config["range_mode"],
-        min_range=config["min_range"],
-        max_range=config["max_range"],
-    )
+    fused = fuse_pair(read_cloud(task.livox), read_cloud(task.velodyne), extrinsic, config)
     target = Path(task.target)
     with atomic_path(target) as tmp:
         np.savez(tmp, points=fused.points, source=fused.source)
-    return _cloud_stats(fused.points, fused.source, config["range_mode"], task.stage)
+    return _cloud_stats(fused.points, fused.source, config.range_mode, task.stage)
 
 
 def _cloud_stats(points: np.ndarray, source: np.ndarray, range_mode: str, stage: str) -> dict:
@@ -297,7 +288,7 @@ def _fuse(
                 _fuse_one,
                 pending,
                 [extrinsic] * len(pending),
-                [options] * len(pending),
+                [config] * len(pending),
                 chunksize=16,
             )
             for stats in futures:
@@ -305,7 +296,7 @@ def _fuse(
                 bar.update()
     else:
         for task in pending:
-            per_scan.append(_fuse_one(task, extrinsic, options))
+            per_scan.append(_fuse_one(task, extrinsic, config))
             bar.update()
     bar.close()
     report.written = len(pending)
