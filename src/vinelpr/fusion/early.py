@@ -191,7 +191,7 @@ def _near_band(
     axes = _range_axes(range_mode)
     if (band.r_min <= 0.0 and math.isinf(band.r_max)) or len(xyz) == 0:
         return xyz
-    # the extrinsic mixes all three coordinates into each of the common frame's
+    # with an extrinsic, each common-frame coordinate mixes all three of the sensor's
     columns = [xyz[:, axis].astype(np.float64) for axis in range(3 if matrix is not None else axes)]
     squared = np.zeros(len(xyz))
     for axis in range(axes):
