@@ -7,7 +7,10 @@ nearest the sensor): kernel-map build (its neighbour table included), forward
 for the 1-channel input layer, whose features are constant ones) of single submanifold
 layers. The implementations are timed
 round-robin within every round, so they see the same machine load, and medians over the
-rounds are reported. Ours runs at 1 and 2 threads; spconv is correct only at 1 thread
+rounds are reported; with ``--runs N`` the whole per-layer table is measured in N passes,
+one after the other, and each ratio is the median of the passes' medians, printed with
+the passes' spread (so that the noise of the small layers shows rather than decides).
+Ours runs at 1 and 2 threads; spconv is correct only at 1 thread
 (its CPU scatter races with more, so its 2-thread figures are marked with the error
 measured in this run); the reference is the obvious implementation (every offset
 searched with searchsorted, autograd through index_select -> mm -> index_add_). Last, a
@@ -26,6 +29,7 @@ and the kernel maps timed apart.
 
     python benchmarks/bench_sparse.py            # full table (several minutes)
     python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
+    python benchmarks/bench_sparse.py --runs 3   # the per-layer table in 3 passes
     python benchmarks/bench_sparse.py --kernels  # torch.mm against oneDNN per product shape
 """
 
@@ -926,10 +930,10 @@ def describe(impl: Impl, device: str = "cpu") -> str:
     return f"{impl.threads} thread(s){mm}"
 
 
-def _row(n: int, layer: tuple[int, int, int], impl: Impl, t: dict[str, float]) -> str:
+def _row(n: int, layer: tuple[int, int, int], impl: Impl, t: dict[str, float], note: str) -> str:
     name = f"{layer[0]}->{layer[1]} k{layer[2]}"
     cells = " ".join(f"{t[p]:9.2f}" if p in t else f"{'-':>9}" for p in PHASES)
-    return f"{n:>6} {name:>13} {impl.name:>13} {cells}  {impl.note}"
+    return f"{n:>6} {name:>13} {impl.name:>13} {cells}  {note}"
 
 
 #: (rows, inner, columns) of products of the full-size model's layers, for ``--kernels``
@@ -1006,11 +1010,195 @@ def print_kernels(repeats: int) -> None:
     )
 
 
+# --------------------------------------------------------------------------- per layer
+
+#: The ratio columns of the spconv table: (fast impl, phase), each against spconv-1t.
+RATIO_COLUMNS = (
+    ("ours-2t", "fwd"),
+    ("ours-2t", "fwdbwd"),
+    ("ours-1t", "fwd"),
+    ("ours-1t", "fwdbwd"),
+)
+#: Targets of the ratio columns: ours at 2 threads >= 1.30x spconv-1t, at 1 thread >= 1.00x.
+RATIO_TARGETS = (1.3, 1.3, 1.0, 1.0)
+
+
+@dataclass
+class LayerCell:
+    """One (size, layer) cell of the per-layer table, over every pass of the run."""
+
+    n: int
+    layer: tuple[int, int, int]
+    impls: list[Impl]  # of the first pass (names, threads)
+    notes: dict[str, str]  # impl -> note, an INCORRECT one kept over the passes
+    samples: Samples  # per-round times of every pass, in order
+    pass_samples: list[Samples]  # per-round times of each pass
+
+    @property
+    def name(self) -> str:
+        return f"{self.layer[0]}->{self.layer[1]} k{self.layer[2]}"
+
+    def times(self) -> dict[str, dict[str, float]]:
+        """Median ms of every (impl, phase) over all rounds of all passes."""
+        return {
+            impl: {phase: statistics.median(values) for phase, values in phases.items()}
+            for impl, phases in self.samples.items()
+        }
+
+    def ratios(self) -> list[tuple[float, list[float], float, float]]:
+        """Per ratio column: the median over the passes of each pass's median per-round
+        ratio, those pass medians, and the min and max over all rounds."""
+        out = []
+        for fast, phase in RATIO_COLUMNS:
+            per_pass = [round_ratio(s, "spconv-1t", fast, phase) for s in self.pass_samples]
+            medians = [median for median, _, _ in per_pass]
+            out.append(
+                (
+                    statistics.median(medians),
+                    medians,
+                    min(lo for _, lo, _ in per_pass),
+                    max(hi for _, _, hi in per_pass),
+                )
+            )
+        return out
+
+
+def layer_impls(
+    sp, coords: Tensor, layer: tuple[int, int, int], args: argparse.Namespace
+) -> list[Impl]:
+    """The implementations timed on one layer: ours at 1 and 2 threads, spconv, the
+    reference (as the options ask)."""
+    c_in, c_out, k = layer
+    gen = torch.Generator().manual_seed(0)
+    weight = torch.randn(k**3, c_in, c_out, generator=gen) / math.sqrt(c_in * k**3)
+    impls = [ours_impl(coords, layer, weight, t) for t in (1, 2)]
+    if sp is not None:
+        impls.append(spconv_impl(sp, coords, layer, weight, 1))
+        if not args.no_spconv_2t:
+            impls.append(spconv_impl(sp, coords, layer, weight, 2))
+    if not args.no_reference:
+        impls.append(reference_impl(coords, layer, weight, 2))
+    return impls
+
+
+def measure_layers(
+    sizes: dict[int, float], points: np.ndarray, sp, args: argparse.Namespace, repeats: int
+) -> list[LayerCell]:
+    """Every (size, layer) cell timed in ``args.runs`` passes over the whole table, one
+    after the other (so that the passes of a cell lie minutes apart), each pass with its
+    own interleaved rounds."""
+    coords_of = {n: vineyard_coords(n, voxel, points) for n, voxel in sizes.items()}
+    cells: dict[tuple[int, tuple[int, int, int]], LayerCell] = {}
+    for run in range(args.runs):
+        for n, coords in coords_of.items():
+            for layer in LAYERS:
+                impls = layer_impls(sp, coords, layer, args)
+                rounds = repeats if n < 80_000 or args.quick else args.repeats_large
+                samples: Samples = {}
+                interleaved(impls, PHASES, rounds, samples)
+                cell = cells.setdefault((n, layer), LayerCell(n, layer, impls, {}, {}, []))
+                cell.pass_samples.append(samples)
+                for name, phases in samples.items():
+                    for phase, values in phases.items():
+                        cell.samples.setdefault(name, {}).setdefault(phase, []).extend(values)
+                for impl in impls:  # the first note, or the first INCORRECT one
+                    known = cell.notes.get(impl.name)
+                    if known is None or ("INCORRECT" in impl.note and "INCORRECT" not in known):
+                        cell.notes[impl.name] = impl.note
+                c_in, c_out, k = layer
+                where = f" (pass {run + 1}/{args.runs})" if args.runs > 1 else ""
+                print(f"  measured N={n} {c_in}->{c_out} k{k}{where}", file=sys.stderr, flush=True)
+    return list(cells.values())
+
+
+def print_layers(cells: list[LayerCell], with_spconv: bool, runs: int) -> None:
+    """The per-layer times and, with spconv, the speed-up table with its targets and
+    spreads."""
+    if not cells:
+        return
+    header = f"{'N':>6} {'layer':>13} {'impl':>13} {'map':>9} {'fwd':>9} {'fwd+bwd':>9}  note"
+    print(f"\n{header}\n{'-' * len(header)}")
+    for cell in cells:
+        times = cell.times()
+        for impl in cell.impls:
+            print(_row(cell.n, cell.layer, impl, times[impl.name], cell.notes[impl.name]))
+    if not with_spconv:
+        return
+    print(
+        "\nSpeed-up of ours over spconv at 1 thread (its only correct configuration), "
+        "same run; targets: 2 threads >= 1.30x, 1 thread >= 1.00x (fwd and fwd+bwd)"
+    )
+    print(
+        f"{'N':>6} {'layer':>13} {'fwd 2t':>8} {'f+b 2t':>8} {'fwd 1t':>8} {'f+b 1t':>8}"
+        f" {'map 1t':>8} {'ref/ours f+b 2t':>16}"
+    )
+    worst = [math.inf] * len(RATIO_COLUMNS)
+    worst_per_pass = [[math.inf] * len(RATIO_COLUMNS) for _ in range(runs)]
+    spreads: list[str] = []
+    for cell in cells:
+        ratios = cell.ratios()
+        vals = [median for median, _, _, _ in ratios]
+        worst = [min(w, v) for w, v in zip(worst, vals, strict=True)]
+        for run, row in enumerate(worst_per_pass):
+            row[:] = [min(w, r[1][run]) for w, r in zip(row, ratios, strict=True)]
+        if runs > 1:
+            spreads.append(
+                f"{cell.n:>6} {cell.name}: "
+                + ", ".join(
+                    f"{min(passes):.2f}-{max(passes):.2f}x ({lo:.2f}-{hi:.2f}x)"
+                    for _, passes, lo, hi in ratios
+                )
+            )
+        else:
+            spreads.append(
+                f"{cell.n:>6} {cell.name}: "
+                + ", ".join(f"{lo:.2f}-{hi:.2f}x" for _, _, lo, hi in ratios)
+            )
+        t = cell.times()
+        ref = t.get("reference-2t")
+        ref_ratio = f"{ref['fwdbwd'] / t['ours-2t']['fwdbwd']:.2f}x" if ref else "-"
+        print(
+            f"{cell.n:>6} {cell.name:>13} "
+            + " ".join(f"{v:7.2f}x" for v in vals)
+            + f" {t['spconv-1t']['map'] / t['ours-1t']['map']:7.2f}x {ref_ratio:>16}"
+        )
+
+    def verdict(row: list[float]) -> str:
+        met = all(w >= goal for w, goal in zip(row, RATIO_TARGETS, strict=True))
+        return "met" if met else "NOT met"
+
+    print(f"{'worst':>20} " + " ".join(f"{w:7.2f}x" for w in worst), end="")
+    print(f"  -> targets {verdict(worst)}")
+    if runs > 1:
+        for run, row in enumerate(worst_per_pass):
+            label = f"pass {run + 1} worst"
+            print(f"{label:>20} " + " ".join(f"{w:7.2f}x" for w in row) + f"  ({verdict(row)})")
+        print(
+            f"ratio cells: medians over the {runs} passes of each pass's median over its "
+            "rounds of the ratio within a round; their spread (min-max of the passes' "
+            "medians, then in brackets min-max over all rounds, same columns):"
+        )
+    else:
+        print(
+            "ratio cells: medians over the rounds of the ratio within each round; their "
+            "spread (min-max over the rounds, same columns):"
+        )
+    for line in spreads:
+        print(f"  {line}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--repeats", type=int, default=9, help="rounds per measurement")
     parser.add_argument(
         "--repeats-large", type=int, default=5, help="rounds per measurement at 80k voxels"
+    )
+    parser.add_argument(
+        "--runs",
+        type=int,
+        default=1,
+        help="passes over the whole per-layer table, one after the other; the ratios are "
+        "the medians of the passes' medians, with their spread",
     )
     parser.add_argument("--quick", action="store_true", help="3 rounds, sizes up to 20k")
     parser.add_argument("--no-reference", action="store_true", help="skip the reference")
@@ -1028,6 +1216,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.device != "cpu" and not args.network_only:
         parser.error("--device other than cpu measures the network only: add --network-only")
+    if args.runs < 1:
+        parser.error("--runs must be at least 1")
     repeats = 3 if args.quick else args.repeats
     sizes = {n: v for n, v in SIZES.items() if not (args.quick and n > 20_000)}
     if args.network_only:
@@ -1039,7 +1229,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{cpu_capability() or 'unknown'}; float32 products by default through "
         f"{'oneDNN' if onednn_products() else 'torch.mm'}), load average "
         f"{', '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min); "
-        f"medians of {repeats} interleaved rounds ({args.repeats_large} at 80k); times in ms; "
+        f"medians of {repeats} interleaved rounds ({args.repeats_large} at 80k)"
+        + (f" in each of {args.runs} passes over the per-layer table" if args.runs > 1 else "")
+        + "; times in ms; "
         + malloc_setting(kept)
     )
     if args.kernels:
@@ -1050,76 +1242,8 @@ def main(argv: list[str] | None = None) -> int:
     if sp is None:
         print(f"spconv not available ({why}); install the 'bench' extra to compare with it")
     points = vineyard_points()
-    rows: list[tuple[int, tuple[int, int, int], list[Impl], dict[str, dict[str, float]]]] = []
-    row_samples: list[Samples] = []
-    for n, voxel in sizes.items():
-        coords = vineyard_coords(n, voxel, points)
-        for layer in LAYERS:
-            c_in, c_out, k = layer
-            gen = torch.Generator().manual_seed(0)
-            weight = torch.randn(k**3, c_in, c_out, generator=gen) / math.sqrt(c_in * k**3)
-            impls = [ours_impl(coords, layer, weight, t) for t in (1, 2)]
-            if sp is not None:
-                impls.append(spconv_impl(sp, coords, layer, weight, 1))
-                if not args.no_spconv_2t:
-                    impls.append(spconv_impl(sp, coords, layer, weight, 2))
-            if not args.no_reference:
-                impls.append(reference_impl(coords, layer, weight, 2))
-            rounds = repeats if n < 80_000 or args.quick else args.repeats_large
-            samples: Samples = {}
-            rows.append((n, layer, impls, interleaved(impls, PHASES, rounds, samples)))
-            row_samples.append(samples)
-            print(f"  measured N={n} {c_in}->{c_out} k{k}", file=sys.stderr, flush=True)
-
-    if rows:
-        header = f"{'N':>6} {'layer':>13} {'impl':>13} {'map':>9} {'fwd':>9} {'fwd+bwd':>9}  note"
-        print(f"\n{header}\n{'-' * len(header)}")
-    for n, layer, impls, times in rows:
-        for impl in impls:
-            print(_row(n, layer, impl, times[impl.name]))
-    if sp is not None and rows:
-        print(
-            "\nSpeed-up of ours over spconv at 1 thread (its only correct configuration), "
-            "same run; targets: 2 threads >= 1.30x, 1 thread >= 1.00x (fwd and fwd+bwd)"
-        )
-        print(
-            f"{'N':>6} {'layer':>13} {'fwd 2t':>8} {'f+b 2t':>8} {'fwd 1t':>8} {'f+b 1t':>8}"
-            f" {'map 1t':>8} {'ref/ours f+b 2t':>16}"
-        )
-        worst = [math.inf] * 4
-        spreads: list[str] = []
-        for (n, layer, _, t), samples in zip(rows, row_samples, strict=True):
-            s1, o1 = t["spconv-1t"], t["ours-1t"]
-            per_round = [
-                round_ratio(samples, "spconv-1t", "ours-2t", "fwd"),
-                round_ratio(samples, "spconv-1t", "ours-2t", "fwdbwd"),
-                round_ratio(samples, "spconv-1t", "ours-1t", "fwd"),
-                round_ratio(samples, "spconv-1t", "ours-1t", "fwdbwd"),
-            ]
-            vals = [median for median, _, _ in per_round]
-            spreads.append(
-                f"{n:>6} {layer[0]}->{layer[1]} k{layer[2]}: "
-                + ", ".join(f"{lo:.2f}-{hi:.2f}x" for _, lo, hi in per_round)
-            )
-            worst = [min(w, v) for w, v in zip(worst, vals, strict=True)]
-            o2 = t["ours-2t"]
-            ref = t.get("reference-2t")
-            ref_ratio = f"{ref['fwdbwd'] / o2['fwdbwd']:.2f}x" if ref else "-"
-            name = f"{layer[0]}->{layer[1]} k{layer[2]}"
-            print(
-                f"{n:>6} {name:>13} "
-                + " ".join(f"{v:7.2f}x" for v in vals)
-                + f" {s1['map'] / o1['map']:7.2f}x {ref_ratio:>16}"
-            )
-        met = worst[0] >= 1.3 and worst[1] >= 1.3 and worst[2] >= 1.0 and worst[3] >= 1.0
-        print(f"{'worst':>20} " + " ".join(f"{w:7.2f}x" for w in worst), end="")
-        print(f"  -> targets {'met' if met else 'NOT met'}")
-        print(
-            "ratio cells: medians over the rounds of the ratio within each round; their "
-            "spread (min-max over the rounds, same columns):"
-        )
-        for line in spreads:
-            print(f"  {line}")
+    cells = measure_layers(sizes, points, sp, args, repeats)
+    print_layers(cells, sp is not None, args.runs)
 
     net_coords = vineyard_coords(NETWORK_VOXELS, 0.6, points)
     impls = network_impls(net_coords, args.device)
