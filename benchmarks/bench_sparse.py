@@ -7,9 +7,10 @@ nearest the sensor): kernel-map build (its neighbour table included), forward
 for the 1-channel input layer, whose features are constant ones) of single submanifold
 layers. The implementations are timed
 round-robin within every round, so they see the same machine load, and medians over the
-rounds are reported; with ``--runs N`` the whole per-layer table is measured in N passes,
-one after the other, and each ratio is the median of the passes' medians, printed with
-the passes' spread (so that the noise of the small layers shows rather than decides).
+rounds are reported. The whole per-layer table is measured in ``--runs`` passes (3 by
+default), one after the other, and each ratio is the median of the passes' medians,
+printed with the passes' spread, so that the noise of the small layers shows rather than
+decides.
 Ours runs at 1 and 2 threads; spconv is correct only at 1 thread
 (its CPU scatter races with more, so its 2-thread figures are marked with the error
 measured in this run); the reference is the obvious implementation (every offset
@@ -27,9 +28,9 @@ the forward's time goes: its operators' time by class under the torch profiler (
 products, gathers, scatters, feature-wise modules, the rest), the time outside operators,
 and the kernel maps timed apart.
 
-    python benchmarks/bench_sparse.py            # full table (several minutes)
+    python benchmarks/bench_sparse.py            # full table, 3 passes (about 11 minutes)
+    python benchmarks/bench_sparse.py --runs 1   # one pass (about 4 minutes)
     python benchmarks/bench_sparse.py --quick    # 3 rounds, sizes up to 20k
-    python benchmarks/bench_sparse.py --runs 3   # the per-layer table in 3 passes
     python benchmarks/bench_sparse.py --kernels  # torch.mm against oneDNN per product shape
 """
 
@@ -1196,9 +1197,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--runs",
         type=int,
-        default=1,
-        help="passes over the whole per-layer table, one after the other; the ratios are "
-        "the medians of the passes' medians, with their spread",
+        default=3,
+        help="passes over the whole per-layer table, one after the other (default 3); the "
+        "ratios are the medians of the passes' medians, with their spread",
     )
     parser.add_argument("--quick", action="store_true", help="3 rounds, sizes up to 20k")
     parser.add_argument("--no-reference", action="store_true", help="skip the reference")
