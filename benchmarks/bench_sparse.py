@@ -931,10 +931,10 @@ def describe(impl: Impl, device: str = "cpu") -> str:
     return f"{impl.threads} thread(s){mm}"
 
 
-def _row(n: int, layer: tuple[int, int, int], impl: Impl, t: dict[str, float], note: str) -> str:
+def _row(n: int, layer: tuple[int, int, int], impl: str, t: dict[str, float], note: str) -> str:
     name = f"{layer[0]}->{layer[1]} k{layer[2]}"
     cells = " ".join(f"{t[p]:9.2f}" if p in t else f"{'-':>9}" for p in PHASES)
-    return f"{n:>6} {name:>13} {impl.name:>13} {cells}  {note}"
+    return f"{n:>6} {name:>13} {impl:>13} {cells}  {note}"
 
 
 #: (rows, inner, columns) of products of the full-size model's layers, for ``--kernels``
@@ -1030,7 +1030,7 @@ class LayerCell:
 
     n: int
     layer: tuple[int, int, int]
-    impls: list[Impl]  # of the first pass (names, threads)
+    names: list[str]  # the implementations, in the order they were timed
     notes: dict[str, str]  # impl -> note, an INCORRECT one kept over the passes
     samples: Samples  # per-round times of every pass, in order
     pass_samples: list[Samples]  # per-round times of each pass
@@ -1097,7 +1097,9 @@ def measure_layers(
                 rounds = repeats if n < 80_000 or args.quick else args.repeats_large
                 samples: Samples = {}
                 interleaved(impls, PHASES, rounds, samples)
-                cell = cells.setdefault((n, layer), LayerCell(n, layer, impls, {}, {}, []))
+                cell = cells.setdefault(
+                    (n, layer), LayerCell(n, layer, [i.name for i in impls], {}, {}, [])
+                )
                 cell.pass_samples.append(samples)
                 for name, phases in samples.items():
                     for phase, values in phases.items():
@@ -1121,8 +1123,8 @@ def print_layers(cells: list[LayerCell], with_spconv: bool, runs: int) -> None:
     print(f"\n{header}\n{'-' * len(header)}")
     for cell in cells:
         times = cell.times()
-        for impl in cell.impls:
-            print(_row(cell.n, cell.layer, impl, times[impl.name], cell.notes[impl.name]))
+        for name in cell.names:
+            print(_row(cell.n, cell.layer, name, times[name], cell.notes[name]))
     if not with_spconv:
         return
     print(
