@@ -1032,7 +1032,6 @@ class LayerCell:
     layer: tuple[int, int, int]
     names: list[str]  # the implementations, in the order they were timed
     notes: dict[str, str]  # impl -> note, an INCORRECT one kept over the passes
-    samples: Samples  # per-round times of every pass, in order
     pass_samples: list[Samples]  # per-round times of each pass
 
     @property
@@ -1042,8 +1041,11 @@ class LayerCell:
     def times(self) -> dict[str, dict[str, float]]:
         """Median ms of every (impl, phase) over all rounds of all passes."""
         return {
-            impl: {phase: statistics.median(values) for phase, values in phases.items()}
-            for impl, phases in self.samples.items()
+            impl: {
+                phase: statistics.median(v for s in self.pass_samples for v in s[impl][phase])
+                for phase in phases
+            }
+            for impl, phases in self.pass_samples[0].items()
         }
 
     def ratios(self) -> list[tuple[float, list[float], float, float]]:
@@ -1098,12 +1100,9 @@ def measure_layers(
                 samples: Samples = {}
                 interleaved(impls, PHASES, rounds, samples)
                 cell = cells.setdefault(
-                    (n, layer), LayerCell(n, layer, [i.name for i in impls], {}, {}, [])
+                    (n, layer), LayerCell(n, layer, [i.name for i in impls], {}, [])
                 )
                 cell.pass_samples.append(samples)
-                for name, phases in samples.items():
-                    for phase, values in phases.items():
-                        cell.samples.setdefault(name, {}).setdefault(phase, []).extend(values)
                 for impl in impls:  # the first note, or the first INCORRECT one
                     known = cell.notes.get(impl.name)
                     if known is None or ("INCORRECT" in impl.note and "INCORRECT" not in known):
