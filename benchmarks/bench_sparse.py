@@ -931,10 +931,9 @@ def describe(impl: Impl, device: str = "cpu") -> str:
     return f"{impl.threads} thread(s){mm}"
 
 
-def _row(n: int, layer: tuple[int, int, int], impl: str, t: dict[str, float], note: str) -> str:
-    name = f"{layer[0]}->{layer[1]} k{layer[2]}"
+def _row(n: int, layer: str, impl: str, t: dict[str, float], note: str) -> str:
     cells = " ".join(f"{t[p]:9.2f}" if p in t else f"{'-':>9}" for p in PHASES)
-    return f"{n:>6} {name:>13} {impl:>13} {cells}  {note}"
+    return f"{n:>6} {layer:>13} {impl:>13} {cells}  {note}"
 
 
 #: (rows, inner, columns) of products of the full-size model's layers, for ``--kernels``
@@ -1107,9 +1106,8 @@ def measure_layers(
                     known = cell.notes.get(impl.name)
                     if known is None or ("INCORRECT" in impl.note and "INCORRECT" not in known):
                         cell.notes[impl.name] = impl.note
-                c_in, c_out, k = layer
                 where = f" (pass {run + 1}/{args.runs})" if args.runs > 1 else ""
-                print(f"  measured N={n} {c_in}->{c_out} k{k}{where}", file=sys.stderr, flush=True)
+                print(f"  measured N={n} {cell.name}{where}", file=sys.stderr, flush=True)
     return list(cells.values())
 
 
@@ -1120,10 +1118,10 @@ def print_layers(cells: list[LayerCell], with_spconv: bool, runs: int) -> None:
         return
     header = f"{'N':>6} {'layer':>13} {'impl':>13} {'map':>9} {'fwd':>9} {'fwd+bwd':>9}  note"
     print(f"\n{header}\n{'-' * len(header)}")
-    for cell in cells:
-        times = cell.times()
+    times_of = [cell.times() for cell in cells]
+    for cell, times in zip(cells, times_of, strict=True):
         for name in cell.names:
-            print(_row(cell.n, cell.layer, name, times[name], cell.notes[name]))
+            print(_row(cell.n, cell.name, name, times[name], cell.notes[name]))
     if not with_spconv:
         return
     print(
@@ -1137,7 +1135,7 @@ def print_layers(cells: list[LayerCell], with_spconv: bool, runs: int) -> None:
     worst = [math.inf] * len(RATIO_COLUMNS)
     worst_per_pass = [[math.inf] * len(RATIO_COLUMNS) for _ in range(runs)]
     spreads: list[str] = []
-    for cell in cells:
+    for cell, t in zip(cells, times_of, strict=True):
         ratios = cell.ratios()
         vals = [median for median, _, _, _ in ratios]
         worst = [min(w, v) for w, v in zip(worst, vals, strict=True)]
@@ -1156,7 +1154,6 @@ def print_layers(cells: list[LayerCell], with_spconv: bool, runs: int) -> None:
                 f"{cell.n:>6} {cell.name}: "
                 + ", ".join(f"{lo:.2f}-{hi:.2f}x" for _, _, lo, hi in ratios)
             )
-        t = cell.times()
         ref = t.get("reference-2t")
         ref_ratio = f"{ref['fwdbwd'] / t['ours-2t']['fwdbwd']:.2f}x" if ref else "-"
         print(
