@@ -10,9 +10,10 @@ Context matrices). Each pair goes through every stage of
 end-to-end time over ``--pairs`` pairs x ``--repeats``, the per-stage medians and the
 ratio of each map's p95 to the smallest map's p95 measured in the same run (how the
 cost grows with the map). Goal: p95 <= 50 ms at 1e4 scans. The model has its BatchNorm
-folded as in the Localizer; ``--precision bfloat16`` runs its large convolutions'
-products in bfloat16 (the pairs repeat, so their kernels' set-up is paid once: see
-``bench_precision.py`` for new scans).
+folded as in the Localizer; ``--precision bfloat16`` or ``int8`` runs its large
+convolutions' products in that precision (the pairs repeat, so their kernels' set-up is
+paid once: see ``bench_precision.py`` for new scans); ``--compare-precision`` alternates
+that precision with float32 on distinct pairs in one process.
 
 Before the timed pairs, ``--warmup`` other pairs of the same simulated site are
 localised untimed, as on a robot that has been running: oneDNN sets up a kernel for
@@ -26,6 +27,8 @@ set-ups.
     python benchmarks/bench_localize.py --load 2 [--thread-counts 1,2] [--sizes 1e4]
     python benchmarks/bench_localize.py --compare-products --pairs 64 --sizes 1e4
     python benchmarks/bench_localize.py --compare-weights --pairs 64 --sizes 1e4
+    python benchmarks/bench_localize.py --compare-precision --precision int8 --pairs 64 \
+        --sizes 1e4
 
 The pairs are simulated with ``vinelpr.sim`` (``--preset``, default ``tiny``).
 
@@ -168,7 +171,7 @@ def main() -> None:
     parser.add_argument(
         "--precision",
         default="float32",
-        choices=["float32", "bfloat16"],
+        choices=["float32", "bfloat16", "int8"],
         help="the convolutions' products (see bench_precision.py)",
     )
     kernel = parser.add_mutually_exclusive_group()
@@ -198,6 +201,12 @@ def main() -> None:
         action="store_true",
         help="oneDNN's packed against the plain weights in one process, alternated pair by "
         "pair, each pair once per setting",
+    )
+    parser.add_argument(
+        "--compare-precision",
+        action="store_true",
+        help="--precision (bfloat16 or int8) against float32 products in one process, "
+        "alternated pair by pair, each pair once per precision",
     )
     parser.add_argument(
         "--load", type=int, default=0, help="busy background processes (steadiness mode)"
@@ -293,9 +302,10 @@ def main() -> None:
     if args.load > 0:
         steadiness(args, sizes[0], make_localizer, measure)
         return
-    for what in ("products", "weights"):
+    for what in ("products", "weights", "precision"):
         if getattr(args, f"compare_{what}"):
-            compare(make_localizer(sizes[0], args.threads), pairs, sizes[0], what)
+            localizer = make_localizer(sizes[0], args.threads)
+            compare(localizer, pairs, sizes[0], what, args.precision)
             return
     header = (
         f"{'map scans':>9}  {'p50 ms':>7}  {'p95 ms':>7}  {'x p95 of smallest':>17}  "
@@ -316,21 +326,24 @@ def main() -> None:
     print("stage columns: median ms per pair")
 
 
-#: What ``--compare-products`` and ``--compare-weights`` alternate: the column's name,
-#: the two settings (oneDNN's first) and the description of their ratio.
+#: What ``--compare-products``, ``--compare-weights`` and ``--compare-precision``
+#: alternate: the column's name, the two settings (the switch's True first) and the
+#: description of their ratio (the precision's settings come from ``--precision``).
 COMPARISONS = {
     "products": ("products", ("onednn", "mm"), "oneDNN / torch.mm"),
     "weights": ("weights", ("packed", "plain"), "packed / plain weights'"),
+    "precision": ("products", ("reduced", "float32"), "reduced / float32"),
 }
 
 
-def compare(localizer, pairs: list, size: int, what: str) -> None:
+def compare(localizer, pairs: list, size: int, what: str, precision: str = "float32") -> None:
     """Per-pair latency under the two settings of ``what`` (:data:`COMPARISONS`):
-    oneDNN against ``torch.mm`` products, or oneDNN's packed weights against the plain
-    ones; alternated in one process (the order swapped every pair), each pair localised
-    once with each."""
+    oneDNN against ``torch.mm`` products, oneDNN's packed weights against the plain
+    ones, or ``precision`` products against float32; alternated in one process (the order
+    swapped every pair), each pair localised once with each."""
     import statistics
 
+    from vinelpr.models.precision import set_product_precision
     from vinelpr.sparse import (
         onednn_products,
         packed_weights_on,
@@ -340,16 +353,34 @@ def compare(localizer, pairs: list, size: int, what: str) -> None:
     from vinelpr.sparse.products import onednn_by_default, onednn_linear
 
     column, settings, ratio_name = COMPARISONS[what]
-    if onednn_linear() is None or (what == "weights" and not packed_weights_on()):
+    if what == "precision":
+        if precision == "float32":
+            print("--compare-precision compares float32 with --precision bfloat16 or int8")
+            return
+        settings, ratio_name = (precision, "float32"), f"{precision} / float32"
+        model = localizer.describer.model
+        state = {"first": True}
+
+        def switch(first: bool) -> bool:
+            previous, state["first"] = state["first"], first
+            set_product_precision(model, precision if first else "float32")
+            return previous
+
+    elif onednn_linear() is None or (what == "weights" and not packed_weights_on()):
         print(f"this torch or processor has no oneDNN {column} to compare")
         return
+    elif what == "products":
+        switch = set_onednn_products
+    else:
+        switch = set_packed_weights
     default = "onednn" if onednn_by_default() else "mm"
     if what == "products":
         print(f"the default kernel on this processor: {default}")
-    else:  # the weights' comparison runs oneDNN's products, whatever the default
+    elif what == "weights":  # oneDNN's products for both, whatever the default
         print(f"oneDNN's products for both (the default kernel on this processor: {default})")
+    else:
+        print(f"the other layers' and float32's products: {default}")
     kernel_before = set_onednn_products(True) if what == "weights" else onednn_products()
-    switch = set_onednn_products if what == "products" else set_packed_weights
     localizer.localize(*pairs[0])  # warm-up of everything but the pairs' row counts
     stages: dict[str, dict[str, list[float]]] = {setting: {} for setting in settings}
     previous = switch(True)

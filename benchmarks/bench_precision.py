@@ -1,20 +1,24 @@
-"""Products in bfloat16 against float32: speed and recall, measured in one run.
+"""Products in reduced precision (bfloat16 or int8) against float32: speed and recall,
+measured in one run.
 
 Part 1 (speed, no data needed): the full-size fused MinkUNeXt-VINE (untrained weights,
 BatchNorm folded as in ``vinelpr localize``) on simulated fused 'tiny' scans, one scan
-per forward, float32 and bfloat16 products timed back to back (alternating order) on
-new scans in each round (as on a robot: the products' kernels are set up per shape);
+per forward, float32 and ``--precision`` products timed back to back (alternating order)
+on new scans in each round (as on a robot: the products' kernels are set up per shape);
 printed: the medians and the median of the per-round ratios with their spread.
 
 Part 2 (recall, with ``--run``): a trained run (a folder of named models such as the
 demo's ``runs/demo``, with ``--sensor``), every scan of its evaluation described in both
 precisions (BatchNorm folded), and the protocol evaluated on each: R@1 / R@1% per
-(database, query) pair, with the re-ranking head of ``--head`` when given; the
-descriptors' relative difference and how often the top-1 candidate is the same.
+(database, query) pair, with the re-ranking head of ``--head`` when given, with every
+descriptor in the reduced precision and with the queries alone in it (a map built in
+float32, localised against in reduced precision); the descriptors' relative difference
+and how often the top-1 candidate is the same as float32's.
 
-    python benchmarks/bench_precision.py [--rounds 9] [--threads 1 --product-workers 2]
+    python benchmarks/bench_precision.py [--precision int8] [--rounds 9]
+        [--threads 1 --product-workers 2]
     python benchmarks/bench_precision.py --data runs/demo/data --warmup 300 --scans 16
-    python benchmarks/bench_precision.py --run runs/demo --sensor fused \
+    python benchmarks/bench_precision.py --run runs/demo --sensor fused [--precision int8] \
         [--head runs/demo/models/fused/rerank_q_d_sc.pt]
 """
 
@@ -41,6 +45,7 @@ def speed(args: argparse.Namespace) -> None:
     from vinelpr.models import ModelDescriber, build_model
     from vinelpr.models.fold import fold_batchnorm
     from vinelpr.models.precision import native_bfloat16, set_product_precision
+    from vinelpr.sparse.products import cpu_capability
 
     torch.manual_seed(0)
     # every round sees new scans: the products' kernels are set up per shape, and a robot
@@ -54,8 +59,9 @@ def speed(args: argparse.Namespace) -> None:
     clouds = [fuse_pair(livox, velodyne, extrinsic, fusion).points for livox, velodyne in pairs]
     model, _ = fold_batchnorm(build_model("minkunext_vine").eval())
     describer = ModelDescriber(model, batch_size=1)
-    times: dict[str, list[float]] = {"float32": [], "bfloat16": []}
-    order = ["float32", "bfloat16"]
+    reduced = args.precision
+    times: dict[str, list[float]] = {"float32": [], reduced: []}
+    order = ["float32", reduced]
     warmup = clouds[: max(1, min(args.warmup, len(clouds) // 2))]
     timed = clouds[len(warmup) :]
     rounds = [timed[i :: args.rounds] for i in range(args.rounds)]
@@ -64,22 +70,22 @@ def speed(args: argparse.Namespace) -> None:
         f"full-size fused MinkUNeXt-VINE, BatchNorm folded; {len(warmup)} warm-up scans, then "
         f"{len(rounds[0])} new {source} fused scans per round, one per forward; "
         f"{torch.get_num_threads()} torch thread(s), {args.product_workers} product "
-        f"worker(s); native bfloat16 products: "
-        f"{'yes' if native_bfloat16() else 'no'}"
+        f"worker(s); CPU capability {cpu_capability() or 'unknown'}; native bfloat16 "
+        f"products: {'yes' if native_bfloat16() else 'no'}"
     )
-    for precision in order:  # warm-up on scans of their own (and the bfloat16 weight copies)
-        set_product_precision(model, precision)
+    for precision in order:  # warm-up on scans of their own (and the reduced weight copies)
+        set_product_precision(model, precision, args.min_weights)
         describer.describe_clouds(warmup)
     for r, scans in enumerate(rounds):
         for precision in order if r % 2 == 0 else order[::-1]:
-            set_product_precision(model, precision)
+            set_product_precision(model, precision, args.min_weights)
             t0 = time.perf_counter()
             describer.describe_clouds(scans)
             times[precision].append(1e3 * (time.perf_counter() - t0) / len(scans))
-    ratios = [a / b for a, b in zip(times["float32"], times["bfloat16"], strict=True)]
+    ratios = [a / b for a, b in zip(times["float32"], times[reduced], strict=True)]
     print(
         f"  forward per scan: float32 {statistics.median(times['float32']):.1f} ms, "
-        f"bfloat16 {statistics.median(times['bfloat16']):.1f} ms; float32 / bfloat16 "
+        f"{reduced} {statistics.median(times[reduced]):.1f} ms; float32 / {reduced} "
         f"{statistics.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f}x, "
         f"{args.rounds} rounds)"
     )
@@ -92,7 +98,8 @@ def recall(args: argparse.Namespace) -> None:
     from vinelpr.models.fold import fold_batchnorm
     from vinelpr.models.precision import set_product_precision
     from vinelpr.rerank import load_head
-    from vinelpr.retrieval import evaluate_protocol
+    from vinelpr.retrieval import DescriptorPair, evaluate_pairs
+    from vinelpr.retrieval import protocol_pairs as protocol_descriptor_pairs
     from vinelpr.training.runs import (
         load_run,
         load_scans,
@@ -112,33 +119,49 @@ def recall(args: argparse.Namespace) -> None:
     if head is not None and head.uses_geometry:
         geometry = scan_context_cached_for(loaded, manifest)
     print(f"run {loaded.run_dir.name}: {len(manifest)} scans, head {args.head or 'none'}")
+    reduced = args.precision
     described = {}
-    for precision in ("float32", "bfloat16"):
-        set_product_precision(model, precision)
+    for precision in ("float32", reduced):
+        chosen = set_product_precision(model, precision, args.min_weights)
+        if precision == reduced:
+            print(f"  {chosen} convolutions in {reduced}")
         t0 = time.perf_counter()
         described[precision] = describe_manifest(describer, manifest)
         print(f"  described in {precision}: {time.perf_counter() - t0:.1f} s")
-    a, b = described["float32"], described["bfloat16"]
+    a, b = described["float32"], described[reduced]
     rel = np.linalg.norm(a - b, axis=1) / np.maximum(np.linalg.norm(a, axis=1), 1e-12)
     print(f"  descriptors: relative difference median {np.median(rel):.2e}, max {rel.max():.2e}")
-    results = {
-        precision: evaluate_protocol(manifest, desc, pairs, geometry, rerank_head=head)
+    sets = {
+        precision: protocol_descriptor_pairs(manifest, desc, pairs, geometry)
         for precision, desc in described.items()
     }
-    print(f"  {'database -> queries':<44} {'float32 R@1 / R@1%':>19} {'bfloat16':>16}  same top-1")
-    for precision_rows in zip(results["float32"].pairs, results["bfloat16"].pairs, strict=True):
-        full, reduced = (row.reranked or row.baseline for row in precision_rows)
-        same = 100.0 * float(np.mean(full.ids[:, 0] == reduced.ids[:, 0]))
-        print(
-            f"  {precision_rows[0].name:<44} {full.result.recall_at_1:>10.2f} / "
-            f"{full.result.recall_at_1pct:<6.2f} {reduced.result.recall_at_1:>8.2f} / "
-            f"{reduced.result.recall_at_1pct:<6.2f} {same:>9.1f}%"
-        )
-    means = {precision: result.mean() for precision, result in results.items()}
+    # a map built in float32, its queries described in the reduced precision
+    sets["queries"] = [
+        DescriptorPair(full.name, full.database, part.queries, min_age_ns=full.min_age_ns)
+        for full, part in zip(sets["float32"], sets[reduced], strict=True)
+    ]
+    results = {name: evaluate_pairs(found, rerank_head=head) for name, found in sets.items()}
+    print(
+        f"  {'database -> queries':<44} {'float32 R@1 / R@1%':>19} {reduced:>16}  same top-1"
+        f" {'queries only':>16}  same top-1"
+    )
+    for rows in zip(
+        *(results[name].pairs for name in ("float32", reduced, "queries")), strict=True
+    ):
+        full, *others = (row.reranked or row.baseline for row in rows)
+        first = full.result
+        cells = [f"  {rows[0].name:<44} {first.recall_at_1:>10.2f} / {first.recall_at_1pct:<6.2f}"]
+        for other in others:
+            same = 100.0 * float(np.mean(full.ids[:, 0] == other.ids[:, 0]))
+            found = other.result
+            cells.append(f"{found.recall_at_1:>8.2f} / {found.recall_at_1pct:<6.2f} {same:>9.1f}%")
+        print(" ".join(cells))
+    means = {name: result.mean() for name, result in results.items()}
     print(
         f"  {'mean':<44} {means['float32'].recall_at_1:>10.2f} / "
-        f"{means['float32'].recall_at_1pct:<6.2f} {means['bfloat16'].recall_at_1:>8.2f} / "
-        f"{means['bfloat16'].recall_at_1pct:<6.2f}"
+        f"{means['float32'].recall_at_1pct:<6.2f} {means[reduced].recall_at_1:>8.2f} / "
+        f"{means[reduced].recall_at_1pct:<6.2f} {'':>10} {means['queries'].recall_at_1:>8.2f} / "
+        f"{means['queries'].recall_at_1pct:<6.2f}"
     )
 
 
@@ -156,6 +179,19 @@ def main() -> None:
     parser.add_argument("--sensor", default=None, help="the named model of --run")
     parser.add_argument("--head", default=None, help="a re-ranking head for part 2")
     parser.add_argument("--no-speed", action="store_true", help="skip part 1")
+    parser.add_argument(
+        "--precision",
+        choices=("bfloat16", "int8"),
+        default="bfloat16",
+        help="the reduced precision compared with float32",
+    )
+    parser.add_argument(
+        "--min-weights",
+        type=int,
+        default=None,
+        help="convolutions with at least this many weights take the reduced precision "
+        "(default: the precision's own, as in vinelpr localize; 0: every convolution)",
+    )
     args = parser.parse_args()
 
     from vinelpr.localize.localizer import set_inference_threads

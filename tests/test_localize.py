@@ -388,22 +388,26 @@ def test_queued_scans_localised_together_match_one_by_one(setup: dict[str, Path]
     assert localizer.localize_many([]) == []
 
 
-def test_bfloat16_products_localise_like_float32(
-    setup: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize("name", ["bfloat16", "int8"])
+def test_reduced_precision_products_localise_like_float32(
+    setup: dict[str, Path], monkeypatch: pytest.MonkeyPatch, name: str
 ) -> None:
-    """precision='bfloat16' runs the large convolutions' products in bfloat16 (here the
-    threshold is lowered to this small model's sizes): descriptors within about 1e-2 of
-    float32 and the same best match for almost every scan."""
+    """precision='bfloat16' or 'int8' runs the large convolutions' products in that
+    precision (here the threshold is lowered to this small model's sizes): descriptors
+    within about 1e-2 of float32 and the same best match for almost every scan."""
     from vinelpr.models import precision
+    from vinelpr.sparse.int8 import int8_available
 
-    monkeypatch.setattr(precision, "MIN_WEIGHTS", 2000)
+    if name == "int8" and not int8_available():
+        pytest.skip("no FBGEMM int8 products here")
+    monkeypatch.setitem(precision.DEFAULT_MIN_WEIGHTS, name, 2000)
     full = Localizer.load(setup["bundle"], top_k=25)
-    reduced = Localizer.load(setup["bundle"], top_k=25, precision="bfloat16")
+    reduced = Localizer.load(setup["bundle"], top_k=25, precision=name)
     convs = [m for m in reduced.describer.model.modules() if hasattr(m, "product_dtype")]
     large = [m.weight.numel() >= 2000 for m in convs]
-    assert any(large) and not all(large)  # large layers in bfloat16, small ones float32
+    assert any(large) and not all(large)  # large layers reduced, small ones float32
     for conv, is_large in zip(convs, large, strict=True):
-        assert conv.product_dtype == (torch.bfloat16 if is_large else None)
+        assert conv.product_dtype == (precision.PRECISIONS[name] if is_large else None)
     loaded = load_run(setup["run"])
     queries = load_scans(loaded.config, setup["data"]).where(run="run2")
     clouds = [read_cloud(path) for path in queries.path[::3]]

@@ -1006,7 +1006,7 @@ def test_the_product_copy_follows_the_weight_and_refuses_autograd() -> None:
     with torch.no_grad():
         assert conv.product_weight() is conv.weight
     with pytest.raises(SparseTensorError, match="floating point"):
-        conv.set_product_dtype(torch.int8)
+        conv.set_product_dtype(torch.int16)
     coords = _tiny()
     kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
     feats = torch.randn(coords.shape[0], 4, requires_grad=True)

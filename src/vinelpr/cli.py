@@ -992,11 +992,12 @@ def map_info(bundle: Path) -> None:
 )
 @click.option(
     "--precision",
-    type=click.Choice(["float32", "bfloat16"]),
+    type=click.Choice(["float32", "bfloat16", "int8"]),
     default="float32",
     show_default=True,
     help="Precision of the sparse convolutions' products; bfloat16 needs a CPU with "
-    "AVX512-BF16 or AMX to be faster, and then gains little over float32's oneDNN products "
+    "AVX512-BF16 or AMX to be faster, and then gains little over float32's oneDNN products; "
+    "int8 (x86-64, the widest layers) made the forward about 1.1x faster on an AVX2 CPU "
     "(benchmarks/bench_precision.py measures speed and recall).",
 )
 @_friendly_errors

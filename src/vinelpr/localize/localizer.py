@@ -226,7 +226,7 @@ class Localizer:
     ) -> Localizer:
         """A localizer of an in-memory bundle (its model with BatchNorm folded into the
         convolutions, :func:`~vinelpr.models.fold.fold_batchnorm`; ``precision``
-        ``bfloat16`` runs the convolutions' products in bfloat16,
+        ``bfloat16`` or ``int8`` runs the large convolutions' products in that precision,
         :mod:`vinelpr.models.precision`; ``threads`` and ``product_workers`` as in
         :meth:`load`, None by default: the caller's settings)."""
         model, _ = fold_batchnorm(bundle.build_model(device))

@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from vinelpr.sparse.dispatch import ALGORITHMS, convolve
 from vinelpr.sparse.errors import SparseTensorError
 from vinelpr.sparse.functional import pointwise_product
+from vinelpr.sparse.int8 import int8_conv, int8_pointwise, require_int8
 from vinelpr.sparse.kernel_map import (
     KernelMap,
     ParentMap,
@@ -67,17 +68,30 @@ class _ConvBase(nn.Module):
         """Run the products of forwards without autograd in ``dtype`` (e.g.
         ``torch.bfloat16``) from a copy of the weight made on first use and again after the
         weight changes; the outputs keep the features' dtype. ``None``: the weight's dtype.
-        Forwards that autograd records always use the weight itself."""
-        if dtype is not None and not dtype.is_floating_point:
-            raise SparseTensorError(f"product dtype must be floating point, got {dtype}")
+        ``torch.int8``: quantized products on the CPU (:mod:`vinelpr.sparse.int8`, float32
+        features only). Forwards that autograd records always use the weight itself."""
+        if dtype == torch.int8:
+            require_int8()
+        elif dtype is not None and not dtype.is_floating_point:
+            raise SparseTensorError(
+                f"product dtype must be floating point or torch.int8, got {dtype}"
+            )
         self.product_dtype = dtype
         self._product_copy = None
+
+    def runs_int8(self, feats: Tensor) -> bool:
+        """Whether this forward's products run in int8 (set so, no autograd, float32)."""
+        return (
+            self.product_dtype == torch.int8
+            and not torch.is_grad_enabled()
+            and feats.dtype == torch.float32
+        )
 
     def product_weight(self) -> Tensor:
         """The weight the products use now (see :meth:`set_product_dtype`)."""
         weight = self.weight
         dtype = self.product_dtype
-        if dtype is None or dtype == weight.dtype or torch.is_grad_enabled():
+        if dtype is None or dtype in (weight.dtype, torch.int8) or torch.is_grad_enabled():
             return weight
         copy = self._product_copy
         if copy is None or copy[1] != weight._version or copy[0].device != weight.device:
@@ -111,6 +125,11 @@ class _ConvBase(nn.Module):
         if self.algorithm != "auto":
             s += f", algorithm={self.algorithm!r}"
         return s
+
+
+def _pairs_of(kmap: KernelMap | ParentMap) -> KernelMap:
+    """The map as per-offset pairs (a parent map's :meth:`~ParentMap.kernel_map`)."""
+    return kmap.kernel_map() if isinstance(kmap, ParentMap) else kmap
 
 
 def pack_conv_weights(module: nn.Module) -> int:
@@ -157,11 +176,18 @@ class Conv3d(_ConvBase):
         self._check_input(x)
         out_stride = x.stride * self.stride
         weight = self.product_weight()
+        int8 = self.runs_int8(x.feats)
         if self.kernel_size == 1 and self.stride == 1:  # a per-voxel linear map, no kernel map
-            feats = pointwise_product(x.feats, weight[0])
+            if int8:
+                feats = int8_pointwise(x.feats, weight)
+            else:
+                feats = pointwise_product(x.feats, weight[0])
             return x.replace(self._finish(feats.to(x.feats.dtype)))
         kmap = x.manager.kernel_map(x.stride, out_stride, self.kernel_size)
-        feats = convolve(x.feats, weight, kmap, self.algorithm, transposed=False)
+        if int8:
+            feats = int8_conv(x.feats, weight, _pairs_of(kmap), transposed=False)
+        else:
+            feats = convolve(x.feats, weight, kmap, self.algorithm, transposed=False)
         return SparseTensor.from_manager(self._finish(feats), x.manager, out_stride)
 
 
@@ -217,7 +243,10 @@ class ConvTranspose3d(_ConvBase):
                 kmap = manager.kernel_map(out_stride, x.stride, self.kernel_size)
             else:
                 kmap = self._foreign_map(target.coords, x.coords, out_stride)
-        feats = convolve(x.feats, self.product_weight(), kmap, self.algorithm, transposed=True)
+        if self.runs_int8(x.feats):
+            feats = int8_conv(x.feats, self.weight, _pairs_of(kmap), transposed=True)
+        else:
+            feats = convolve(x.feats, self.product_weight(), kmap, self.algorithm, transposed=True)
         return SparseTensor.from_manager(self._finish(feats), manager, out_stride)
 
     def _foreign_map(self, fine: Tensor, coarse: Tensor, fine_stride: int) -> KernelMap | ParentMap:

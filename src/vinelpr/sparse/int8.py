@@ -1,0 +1,277 @@
+"""Sparse convolutions with 8-bit integer products, for inference on x86-64 CPUs.
+
+A convolution set to ``torch.int8`` products (:meth:`vinelpr.sparse.Conv3d.set_product_dtype`)
+runs its forwards without autograd through FBGEMM, the int8 matrix-product library of
+torch's x86 CPU wheel:
+
+- one scale and zero point per input tensor: the range ``[min(x, 0), max(x, 0)]`` of the
+  features in 128 levels (:func:`input_quantization`), so that 0.0 is exact;
+- the weight of every kernel offset quantized symmetrically per output channel to
+  -127..127 and packed for FBGEMM once per weight and version (:func:`int8_weights`);
+- every product ``rows @ weight[k]`` by
+  ``torch.ops.quantized.linear_with_input_q_dq_qweight_dq_output_fp32``: the float32 rows
+  quantized with the tensor's scale, summed in int32, returned as float32;
+- the per-offset arithmetic whatever the layer's plan: the centre product over every row,
+  then for the other offsets one gather of the input rows, a product per offset and one
+  ``index_add_`` into the outputs, in groups of offsets whose products fit
+  :data:`GROUP_BYTES`, the offsets shared over the product workers (:mod:`.workers`).
+
+Seven bits of input and not eight: FBGEMM's AVX2 kernels add pairs of uint8 x int8
+products in 16-bit lanes, which saturate with 8-bit inputs; with 7 bits the sums are
+exact on every processor (tested against the quantized numbers' exact sums). A row's
+result does not depend on the other rows of its product (the scale is the tensor's), so
+results do not depend on how the rows are split between threads.
+
+The quantized weights are made through torch's quantized tensors
+(``torch._make_per_channel_quantized_tensor``), which torch 2.13 marks deprecated: a
+self-test on first use (:func:`int8_available`) checks that they and the product are
+there and exact, and :func:`require_int8` raises a clear error where they are not.
+
+Measured on a 2-core AMD EPYC with AVX2 (one torch thread and two product workers,
+full-size MinkUNeXt-VINE, simulated fused 'tiny' scans): per layer 1.55-1.61x faster for
+the 256 <-> 1024-channel k3 convolutions, 1.18-1.24x for 192 <-> 768, but 0.86-0.92x
+for 128 <-> 512 and 0.60-0.67x for 64 <-> 256, where a product's fixed cost (about
+22 us, against 2 us for ``torch.mm``) outweighs the faster arithmetic; hence the layers
+chosen by :data:`vinelpr.models.precision.INT8_MIN_WEIGHTS`. ``benchmarks/bench_precision.py``
+times the whole model and measures what the quantization does to recall.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import Tensor
+from torch.utils.weak import WeakIdKeyDictionary
+
+from vinelpr.sparse.errors import SparseTensorError
+from vinelpr.sparse.kernel_map import KernelMap
+from vinelpr.sparse.workers import run_split
+
+__all__ = [
+    "ACTIVATION_LEVELS",
+    "WEIGHT_LEVELS",
+    "Int8Weights",
+    "input_quantization",
+    "int8_available",
+    "int8_conv",
+    "int8_pointwise",
+    "int8_weights",
+    "require_int8",
+]
+
+#: The largest quantized input value: 7 bits (see the module docstring).
+ACTIVATION_LEVELS = 127
+#: The largest magnitude of a quantized weight (symmetric int8).
+WEIGHT_LEVELS = 127
+#: Bytes of float32 products one group of offsets writes before its scatter (the products
+#: of a group stay in the caches; small maps take all their offsets in one group).
+GROUP_BYTES = 1 << 23
+#: The quantized engine whose kernels the products use.
+ENGINE = "fbgemm"
+
+
+class _Probe:
+    checked = False
+    product: Any = None  # the product operator, once it passed the self-test
+
+
+def _pack(quantized: Tensor, scales: Tensor) -> Any:
+    """FBGEMM's packed weight of ``quantized`` (columns, inner) int8 with per-column
+    ``scales``."""
+    zero_points = torch.zeros(quantized.shape[0], dtype=torch.long)
+    previous = torch.backends.quantized.engine
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # torch 2.13: quantized tensors deprecated
+        weight = torch._make_per_channel_quantized_tensor(
+            quantized, scales.double(), zero_points, 0
+        )
+        try:
+            torch.backends.quantized.engine = ENGINE
+            return torch.ops.quantized.linear_prepack(weight, None)
+        finally:
+            torch.backends.quantized.engine = previous
+
+
+def _probe() -> Any:
+    """The product operator when this torch has FBGEMM and it computes the exact sums of a
+    small 7-bit example (float32 rounding aside)."""
+    try:
+        if ENGINE not in torch.backends.quantized.supported_engines:
+            return None
+        product = torch.ops.quantized.linear_with_input_q_dq_qweight_dq_output_fp32
+        gen = torch.Generator().manual_seed(0)
+        levels = torch.randint(0, ACTIVATION_LEVELS + 1, (20, 40), generator=gen)
+        quantized = torch.randint(-WEIGHT_LEVELS, WEIGHT_LEVELS + 1, (24, 40), generator=gen)
+        scales = torch.full((24,), 0.5)
+        packed = _pack(quantized.to(torch.int8), scales)
+        x = (levels - 64).float() * 0.25  # exactly representable: no rounding at all
+        result = product(x, 0.25, 64, packed)
+        exact = ((levels - 64) @ quantized.t()).double() * 0.125
+        if result.shape != exact.shape or not torch.allclose(result.double(), exact, rtol=1e-6):
+            return None
+        return product
+    except (AttributeError, RuntimeError, NotImplementedError):
+        return None
+
+
+def _product_op() -> Any:
+    if not _Probe.checked:
+        _Probe.product = _probe()
+        _Probe.checked = True
+    return _Probe.product
+
+
+def int8_available() -> bool:
+    """Whether this torch runs int8 products (FBGEMM, x86-64 CPUs; probed once)."""
+    return _product_op() is not None
+
+
+def require_int8() -> None:
+    """Raise a clear error when int8 products cannot run here."""
+    if not int8_available():
+        raise SparseTensorError(
+            "int8 products need torch's FBGEMM kernels and quantized tensors (x86-64 CPUs), "
+            "which this torch build lacks or which failed their self-test; use float32"
+        )
+
+
+def input_quantization(x: Tensor) -> tuple[float, int]:
+    """``(scale, zero_point)`` of features ``x``: ``[min(x, 0), max(x, 0)]`` in
+    ``ACTIVATION_LEVELS + 1`` levels, ``x ~ (q - zero_point) * scale``."""
+    if x.numel() == 0:
+        return 1.0, 0
+    lo, hi = torch.aminmax(x)
+    low, high = min(float(lo), 0.0), max(float(hi), 0.0)
+    if not (abs(low) < float("inf") and abs(high) < float("inf")):
+        raise SparseTensorError("int8 products got features that are not finite")
+    span = high - low
+    scale = span / ACTIVATION_LEVELS if span > 0 else 1.0
+    return scale, min(max(round(-low / scale), 0), ACTIVATION_LEVELS)
+
+
+@dataclass(frozen=True)
+class Int8Weights:
+    """A convolution weight (K, C_in, C_out) quantized per offset and output channel:
+    ``weight[k] ~ (quantized[k] * scales[k, :, None]).t()``; ``packed[k]`` is FBGEMM's
+    packed copy of ``quantized[k]`` (C_out, C_in)."""
+
+    quantized: Tensor
+    scales: Tensor
+    packed: tuple[Any, ...]
+
+    @property
+    def out_channels(self) -> int:
+        return int(self.quantized.shape[1])
+
+    def dequantized(self) -> Tensor:
+        """The float32 weight (K, C_in, C_out) these integers stand for."""
+        return (self.quantized.float() * self.scales.unsqueeze(2)).transpose(1, 2)
+
+
+_CACHE: WeakIdKeyDictionary = WeakIdKeyDictionary()
+
+
+def quantize_weight(weight: Tensor) -> Int8Weights:
+    """``weight`` (K, C_in, C_out) quantized and packed (uncached; see :func:`int8_weights`)."""
+    require_int8()
+    with torch.no_grad():
+        w = weight.detach().float().transpose(1, 2)  # (K, C_out, C_in)
+        scales = w.abs().amax(dim=2) / WEIGHT_LEVELS
+        scales = torch.where(scales > 0, scales, torch.ones_like(scales))
+        quantized = torch.round(w / scales.unsqueeze(2)).clamp_(-WEIGHT_LEVELS, WEIGHT_LEVELS)
+        quantized = quantized.to(torch.int8).contiguous()
+        packed = tuple(_pack(quantized[k], scales[k]) for k in range(quantized.shape[0]))
+    return Int8Weights(quantized, scales.contiguous(), packed)
+
+
+def int8_weights(weight: Tensor) -> Int8Weights:
+    """The int8 copy of ``weight`` (K, C_in, C_out), made on first use and again after the
+    weight changes (its version or its data), kept while the weight lives."""
+    if weight.device.type != "cpu":
+        raise SparseTensorError(f"int8 products run on the CPU, the weight is on {weight.device}")
+    version = None if weight.is_inference() else weight._version
+    state = (version, weight.data_ptr(), tuple(weight.shape))
+    cached = _CACHE.get(weight)
+    if cached is not None and cached[0] == state:
+        return cached[1]
+    made = quantize_weight(weight)
+    _CACHE[weight] = (state, made)
+    return made
+
+
+def _check(x: Tensor, weight: Tensor) -> None:
+    if torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad):
+        raise SparseTensorError("int8 products run without autograd only (inference)")
+    if x.dtype != torch.float32:
+        raise SparseTensorError(f"int8 products take float32 features, got {x.dtype}")
+
+
+def int8_pointwise(x: Tensor, weight: Tensor) -> Tensor:
+    """A 1x1 convolution ``x @ weight[0]`` with int8 products (float32 result)."""
+    _check(x, weight)
+    w = int8_weights(weight)
+    if x.shape[0] == 0:
+        return x.new_zeros((0, w.out_channels))
+    scale, zero_point = input_quantization(x)
+    return _product_op()(x.contiguous(), scale, zero_point, w.packed[0])
+
+
+def _groups(counts: Sequence[int], offsets: Sequence[int], columns: int) -> list[list[int]]:
+    """Consecutive offsets in groups whose float32 products take at most
+    :data:`GROUP_BYTES` (an offset larger than that on its own)."""
+    groups: list[list[int]] = []
+    size = 0
+    for k in offsets:
+        size_k = counts[k] * columns * 4
+        if groups and size + size_k <= GROUP_BYTES:
+            groups[-1].append(k)
+            size += size_k
+        else:
+            groups.append([k])
+            size = size_k
+    return groups
+
+
+def int8_conv(x: Tensor, weight: Tensor, kmap: KernelMap, transposed: bool) -> Tensor:
+    """Apply ``kmap`` (A -> B, or B -> A when ``transposed``) to float32 features ``x``
+    with int8 products of ``weight`` (K, C_in, C_out); float32 outputs, no autograd."""
+    _check(x, weight)
+    n_in, n_out = (kmap.n_b, kmap.n_a) if transposed else (kmap.n_a, kmap.n_b)
+    if x.shape[0] != n_in:
+        raise SparseTensorError(f"expected {n_in} input rows, got {x.shape[0]}")
+    w = int8_weights(weight)
+    c_in, c_out = weight.shape[1], weight.shape[2]
+    x = x.contiguous()
+    scale, zero_point = input_quantization(x)
+    product = _product_op()
+    ident = kmap.identity_offset
+    if ident is not None and n_in:
+        out = product(x, scale, zero_point, w.packed[ident])
+    else:
+        out = x.new_zeros((n_out, c_out))
+    counts = kmap.counts
+    offsets = [k for k, c in enumerate(counts) if c and k != ident]
+    for group in _groups(counts, offsets, c_out):
+        a_idx, b_idx, bounds = kmap.joined_pairs(tuple(group))
+        in_idx, out_idx = (b_idx, a_idx) if transposed else (a_idx, b_idx)
+        gathered = x.index_select(0, in_idx)
+        products = x.new_empty((in_idx.numel(), c_out))
+
+        def run(
+            items: Sequence[int],
+            gathered: Tensor = gathered,
+            products: Tensor = products,
+            bounds: list[int] = bounds,
+            group: list[int] = group,
+        ) -> None:
+            for j in items:
+                s, e = bounds[j], bounds[j + 1]
+                products[s:e] = product(gathered[s:e], scale, zero_point, w.packed[group[j]])
+
+        run_split(run, range(len(group)), in_idx.numel() * c_in * c_out)
+        out.index_add_(0, out_idx, products)
+    return out

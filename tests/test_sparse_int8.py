@@ -1,0 +1,198 @@
+"""int8 products (vinelpr.sparse.int8) against dense references.
+
+The reference convolves, in float64 with ``F.conv3d``, the numbers the int8 products
+stand for: the features rounded to their 128 levels and the weights to their int8 steps.
+The products sum those exactly (int32), so the outputs agree up to float32 rounding and
+the odd input element that FBGEMM rounds to the neighbouring level; a saturated 16-bit
+sum (8-bit inputs on AVX2) would miss by percents.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from test_sparse_conv import dense_conv, dense_conv_transpose, random_coords
+from vinelpr.sparse import Conv3d, ConvTranspose3d, SparseTensor, SparseTensorError, int8
+from vinelpr.sparse.int8 import (
+    ACTIVATION_LEVELS,
+    input_quantization,
+    int8_available,
+    int8_conv,
+    int8_weights,
+)
+from vinelpr.sparse.kernel_map import build_kernel_map, kernel_offsets
+
+pytestmark = pytest.mark.skipif(not int8_available(), reason="no FBGEMM int8 products here")
+
+
+def _levels(x: torch.Tensor) -> torch.Tensor:
+    """The features as their quantized levels stand for them, float64."""
+    scale, zero_point = input_quantization(x)
+    q = torch.round(x.double() / scale).add_(zero_point).clamp_(0, ACTIVATION_LEVELS)
+    return (q - zero_point) * scale
+
+
+def _tolerance(x: torch.Tensor, weight: torch.Tensor, ref: torch.Tensor) -> float:
+    """A few inputs one level off (FBGEMM multiplies by the reciprocal of the scale) and
+    float32 rounding."""
+    scale, _ = input_quantization(x)
+    return 4 * scale * float(weight.abs().max()) + 1e-5 * float(ref.abs().max())
+
+
+def _skewed(n: int, c: int, seed: int) -> torch.Tensor:
+    """Features like a GELU's outputs: mostly positive, a long tail, a few negatives."""
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, c, generator=gen)
+    return torch.nn.functional.gelu(x * 1.5)
+
+
+@pytest.mark.parametrize(
+    ("k", "t", "c_in", "c_out"),
+    [(3, 1, 24, 40), (3, 1, 40, 24), (1, 1, 24, 40), (2, 2, 24, 16), (3, 2, 16, 24)],
+)
+def test_int8_products_match_the_dense_reference_on_quantized_operands(
+    k: int, t: int, c_in: int, c_out: int
+) -> None:
+    coords = random_coords(60 + k + t, (900, 600), extent=12, origin=-6)
+    feats = _skewed(coords.shape[0], c_in, k * 10 + t)
+    x = SparseTensor(coords, feats)
+    conv = Conv3d(c_in, c_out, k, stride=t)
+    with torch.no_grad():
+        full = conv(x)
+    conv.set_product_dtype(torch.int8)
+    with torch.no_grad():
+        y = conv(x)
+    assert y.feats.dtype == torch.float32 and torch.equal(y.coords, full.coords)
+    weight = int8_weights(conv.weight).dequantized().double()
+    ref = dense_conv(coords, _levels(feats), weight, k, t, 1, y.coords)
+    assert float((y.feats.double() - ref).abs().max()) <= _tolerance(feats, weight, ref)
+    # against the float32 convolution: the quantization's error, a few percent at most
+    error = (y.feats - full.feats).norm() / full.feats.norm()
+    assert 0 < float(error) < 3e-2
+    tracked = conv(SparseTensor(coords, feats.clone().requires_grad_(True)))
+    torch.testing.assert_close(tracked.feats.detach(), full.feats)  # autograd: float32
+
+
+def test_int8_transposed_products_match_the_dense_reference() -> None:
+    fine = random_coords(71, (700, 500), extent=12, origin=-6)
+    coarse = Conv3d(1, 1, 2, stride=2)(SparseTensor(fine, torch.ones(fine.shape[0], 1)))
+    feats = _skewed(len(coarse), 16, 3)
+    up = ConvTranspose3d(16, 8, 2, stride=2)
+    up.set_product_dtype(torch.int8)
+    with torch.inference_mode():
+        y = up(coarse.replace(feats))
+    weight = int8_weights(up.weight).dequantized().double()
+    ref = dense_conv_transpose(coarse.coords, _levels(feats), weight, 2, 2, 1, fine)
+    assert y.feats.dtype == torch.float32
+    assert float((y.feats.double() - ref).abs().max()) <= _tolerance(feats, weight, ref)
+
+
+def test_int8_results_do_not_depend_on_the_product_workers() -> None:
+    from vinelpr.sparse import workers
+
+    coords = random_coords(5, (3000, 2000), extent=16)
+    x = SparseTensor(coords, _skewed(coords.shape[0], 64, 1))
+    conv = Conv3d(64, 96, 3)
+    conv.set_product_dtype(torch.int8)
+    calls = []
+    real = workers.run_split
+
+    def counting(run, items, work):
+        calls.append(workers.splits(len(items), work))
+        return real(run, items, work)
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            serial = conv(x).feats
+            workers.set_product_workers(2)
+            int8.run_split = counting
+            split = conv(x).feats
+    finally:
+        int8.run_split = real
+        workers.set_product_workers(1)
+        torch.set_num_threads(before)
+    assert any(calls)  # the offsets were shared
+    assert torch.equal(serial, split)
+
+
+def test_large_maps_scatter_in_groups_of_offsets(monkeypatch) -> None:
+    coords = random_coords(9, (1500,), extent=12)
+    x = _skewed(coords.shape[0], 8, 2)
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    weight = torch.randn(27, 8, 12)
+    with torch.no_grad():
+        whole = int8_conv(x, weight, kmap, transposed=False)
+        monkeypatch.setattr(int8, "GROUP_BYTES", 1)  # every offset on its own
+        grouped = int8_conv(x, weight, kmap, transposed=False)
+    assert torch.equal(whole, grouped)
+
+
+def test_the_int8_weights_follow_the_weight() -> None:
+    conv = Conv3d(4, 5, 3)
+    first = int8_weights(conv.weight)
+    assert int8_weights(conv.weight) is first  # cached
+    assert first.quantized.dtype == torch.int8 and first.quantized.shape == (27, 5, 4)
+    assert int(first.quantized.abs().max()) <= int8.WEIGHT_LEVELS
+    step = first.scales.unsqueeze(1)  # (K, 1, C_out)
+    assert bool(((first.dequantized() - conv.weight.detach()).abs() <= step / 2 + 1e-7).all())
+    with torch.no_grad():
+        conv.weight.mul_(2.0)  # an in-place change (an optimiser step, a load)
+    second = int8_weights(conv.weight)
+    assert second is not first
+    torch.testing.assert_close(second.scales, 2 * first.scales)
+
+
+def test_input_quantization_keeps_zero_exact() -> None:
+    x = torch.tensor([[-0.5, 0.0, 2.0], [1.0, 0.25, -0.1]])
+    scale, zero_point = input_quantization(x)
+    assert scale == pytest.approx(2.5 / ACTIVATION_LEVELS)
+    assert zero_point == round(0.5 / scale)
+    assert input_quantization(torch.full((3, 2), 0.0)) == (1.0, 0)
+    assert input_quantization(torch.rand(4, 3))[1] == 0  # non-negative: no negative levels
+
+
+def test_bad_int8_inputs_raise_clear_errors() -> None:
+    coords = random_coords(1, (200,), extent=8)
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    weight = torch.randn(27, 4, 6)
+    x = torch.randn(coords.shape[0], 4)
+    with torch.no_grad():
+        with pytest.raises(SparseTensorError, match="not finite"):
+            int8_conv(x.index_fill(0, torch.tensor([3]), float("nan")), weight, kmap, False)
+        with pytest.raises(SparseTensorError, match="float32"):
+            int8_conv(x.double(), weight, kmap, False)
+        with pytest.raises(SparseTensorError, match="input rows"):
+            int8_conv(x[:-1], weight, kmap, False)
+    with pytest.raises(SparseTensorError, match="inference"):
+        int8_conv(x.requires_grad_(True), weight, kmap, False)
+
+
+def test_int8_products_refuse_clearly_where_fbgemm_is_missing(monkeypatch) -> None:
+    monkeypatch.setattr(int8._Probe, "checked", True)
+    monkeypatch.setattr(int8._Probe, "product", None)
+    with pytest.raises(SparseTensorError, match="FBGEMM"):
+        Conv3d(4, 5, 3).set_product_dtype(torch.int8)
+
+
+def test_int8_precision_picks_the_widest_layers_of_the_full_size_model() -> None:
+    from vinelpr.models import build_model
+    from vinelpr.models.precision import INT8_MIN_WEIGHTS, set_product_precision
+    from vinelpr.sparse.conv import _ConvBase
+
+    model = build_model("minkunext_vine").eval()
+    assert set_product_precision(model, "int8") == 4
+    chosen = sorted(
+        tuple(m.weight.shape)
+        for m in model.modules()
+        if isinstance(m, _ConvBase) and m.product_dtype == torch.int8
+    )
+    assert chosen == [(27, 192, 768), (27, 256, 1024), (27, 768, 192), (27, 1024, 256)]
+    assert all(
+        m.weight.numel() < INT8_MIN_WEIGHTS
+        for m in model.modules()
+        if isinstance(m, _ConvBase) and m.product_dtype is None
+    )
+    assert set_product_precision(model, "float32") == 0
