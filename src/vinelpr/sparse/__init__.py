@@ -9,7 +9,8 @@ oneDNN's linear primitive, which torch's CPU wheel carries, when it is there, an
 ``torch.mm`` (MKL) on other processors, where it was as fast or faster (:mod:`.products`;
 ``set_onednn_products(True | False)`` chooses), reading packed copies of the weights in
 inference mode when oneDNN computes them (``set_packed_weights(False)``: the weights as
-they are).
+they are). ``Conv3d.set_product_dtype(torch.int8)`` runs a layer's inference products
+in int8 through FBGEMM on x86-64 CPUs (:mod:`.int8`).
 
 Results are reproducible bit for bit on a given device and thread count: no scatter of a
 convolution writes a row twice within one operation, so nothing depends on scheduling or
