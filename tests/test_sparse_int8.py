@@ -134,8 +134,9 @@ def test_the_int8_weights_follow_the_weight() -> None:
     conv = Conv3d(4, 5, 3)
     first = int8_weights(conv.weight)
     assert int8_weights(conv.weight) is first  # cached
-    assert first.quantized.dtype == torch.int8 and first.quantized.shape == (27, 5, 4)
-    assert int(first.quantized.abs().max()) <= int8.WEIGHT_LEVELS
+    integers = first.integers(26)
+    assert integers.dtype == torch.int8 and integers.shape == (5, 4)
+    assert int(integers.abs().max()) == int8.WEIGHT_LEVELS  # each column's largest weight
     step = first.scales.unsqueeze(1)  # (K, 1, C_out)
     assert bool(((first.dequantized() - conv.weight.detach()).abs() <= step / 2 + 1e-7).all())
     with torch.no_grad():

@@ -156,36 +156,45 @@ def input_quantization(x: Tensor) -> tuple[float, int]:
 @dataclass(frozen=True)
 class Int8Weights:
     """A convolution weight (K, C_in, C_out) quantized per offset and output channel:
-    ``weight[k] ~ (quantized[k] * scales[k, :, None]).t()``; ``packed[k]`` is FBGEMM's
-    packed copy of ``quantized[k]`` (C_out, C_in)."""
+    ``weight[k] ~ (integers(k) * scales[k, :, None]).t()``, held only as FBGEMM's packed
+    copy ``packed[k]`` of each offset's (C_out, C_in) int8 matrix."""
 
-    quantized: Tensor
     scales: Tensor
     packed: tuple[Any, ...]
 
     @property
     def out_channels(self) -> int:
-        return int(self.quantized.shape[1])
+        return int(self.scales.shape[1])
+
+    def integers(self, k: int) -> Tensor:
+        """The (C_out, C_in) int8 matrix of offset ``k`` (unpacked from FBGEMM's copy)."""
+        weight, _ = torch.ops.quantized.linear_unpack(self.packed[k])
+        return weight.int_repr()
 
     def dequantized(self) -> Tensor:
         """The float32 weight (K, C_in, C_out) these integers stand for."""
-        return (self.quantized.float() * self.scales.unsqueeze(2)).transpose(1, 2)
+        rows = [self.integers(k).float() * self.scales[k, :, None] for k in range(len(self.packed))]
+        return torch.stack(rows).transpose(1, 2)
 
 
 _CACHE: WeakIdKeyDictionary = WeakIdKeyDictionary()
 
 
 def quantize_weight(weight: Tensor) -> Int8Weights:
-    """``weight`` (K, C_in, C_out) quantized and packed (uncached; see :func:`int8_weights`)."""
+    """``weight`` (K, C_in, C_out) quantized and packed, offset by offset (so that the
+    float temporaries stay the size of one offset's matrix; uncached, see
+    :func:`int8_weights`)."""
     require_int8()
+    scales, packed = [], []
     with torch.no_grad():
-        w = weight.detach().float().transpose(1, 2)  # (K, C_out, C_in)
-        scales = w.abs().amax(dim=2) / WEIGHT_LEVELS
-        scales = torch.where(scales > 0, scales, torch.ones_like(scales))
-        quantized = torch.round(w / scales.unsqueeze(2)).clamp_(-WEIGHT_LEVELS, WEIGHT_LEVELS)
-        quantized = quantized.to(torch.int8).contiguous()
-        packed = tuple(_pack(quantized[k], scales[k]) for k in range(quantized.shape[0]))
-    return Int8Weights(quantized, scales.contiguous(), packed)
+        for k in range(weight.shape[0]):
+            w = weight[k].detach().float().t()  # (C_out, C_in)
+            scale = w.abs().amax(dim=1) / WEIGHT_LEVELS
+            scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+            levels = torch.round(w / scale.unsqueeze(1)).clamp_(-WEIGHT_LEVELS, WEIGHT_LEVELS)
+            packed.append(_pack(levels.to(torch.int8).contiguous(), scale))
+            scales.append(scale)
+    return Int8Weights(torch.stack(scales) if scales else weight.new_empty((0, 0)), tuple(packed))
 
 
 def int8_weights(weight: Tensor) -> Int8Weights:
