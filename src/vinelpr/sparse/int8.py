@@ -102,7 +102,8 @@ def _probe() -> Any:
     try:
         if ENGINE not in torch.backends.quantized.supported_engines:
             return None
-        product = torch.ops.quantized.linear_with_input_q_dq_qweight_dq_output_fp32
+        # the overload itself: its call skips the packet's overload resolution (about 5 us)
+        product = torch.ops.quantized.linear_with_input_q_dq_qweight_dq_output_fp32.default
         gen = torch.Generator().manual_seed(0)
         levels = torch.randint(0, ACTIVATION_LEVELS + 1, (20, 40), generator=gen)
         quantized = torch.randint(-WEIGHT_LEVELS, WEIGHT_LEVELS + 1, (24, 40), generator=gen)
