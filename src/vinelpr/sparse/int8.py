@@ -17,8 +17,9 @@ torch's x86 CPU wheel:
   :data:`GROUP_BYTES`, the offsets shared over the product workers (:mod:`.workers`).
 
 Seven bits of input and not eight: FBGEMM's AVX2 kernels add pairs of uint8 x int8
-products in 16-bit lanes, which saturate with 8-bit inputs; with 7 bits the sums are
-exact on every processor (tested against the quantized numbers' exact sums). A row's
+products in 16-bit lanes, which saturate with 8-bit inputs; with 7 bits a pair sums to
+at most 2 x 128 x 127 < 2^15, so the sums are exact (tested against the quantized
+numbers' exact sums; the self-test checks the kernel on every machine). A row's
 result does not depend on the other rows of its product (the scale is the tensor's), so
 results do not depend on how the rows are split between threads.
 
