@@ -99,7 +99,7 @@ def _pack(quantized: Tensor, scales: Tensor) -> Any:
 
 def _probe() -> Any:
     """The product operator when this torch has FBGEMM and it computes the exact sums of a
-    small 7-bit example (float32 rounding aside)."""
+    small 7-bit example, its largest sums included (float32 rounding aside)."""
     try:
         if ENGINE not in torch.backends.quantized.supported_engines:
             return None
@@ -108,6 +108,11 @@ def _probe() -> Any:
         gen = torch.Generator().manual_seed(0)
         levels = torch.randint(0, ACTIVATION_LEVELS + 1, (20, 40), generator=gen)
         quantized = torch.randint(-WEIGHT_LEVELS, WEIGHT_LEVELS + 1, (24, 40), generator=gen)
+        # the largest sums the products meet: a row one level above the top (rounding can
+        # reach it) against the largest weights, which a 16-bit pair sum must still hold
+        levels[0] = ACTIVATION_LEVELS + 1
+        quantized[0] = WEIGHT_LEVELS
+        quantized[1] = -WEIGHT_LEVELS
         scales = torch.full((24,), 0.5)
         packed = _pack(quantized.to(torch.int8), scales)
         x = (levels - 64).float() * 0.25  # exactly representable: no rounding at all
