@@ -400,6 +400,8 @@ def test_reduced_precision_products_localise_like_float32(
 
     if name == "int8" and not int8_available():
         pytest.skip("no FBGEMM int8 products here")
+    with pytest.warns(UserWarning, match="large enough"):  # this small model, as it is
+        Localizer.load(setup["bundle"], top_k=25, precision=name)
     monkeypatch.setitem(precision.DEFAULT_MIN_WEIGHTS, name, 2000)
     full = Localizer.load(setup["bundle"], top_k=25)
     reduced = Localizer.load(setup["bundle"], top_k=25, precision=name)

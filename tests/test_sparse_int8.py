@@ -169,6 +169,8 @@ def test_bad_int8_inputs_raise_clear_errors() -> None:
             int8_conv(x[:-1], weight, kmap, False)
     with pytest.raises(SparseTensorError, match="inference"):
         int8_conv(x.requires_grad_(True), weight, kmap, False)
+    with pytest.raises(SparseTensorError, match="on the CPU"):  # a model moved to a GPU
+        int8_weights(torch.empty(27, 4, 6, device="meta"))
 
 
 def test_int8_products_refuse_clearly_where_fbgemm_is_missing(monkeypatch) -> None:

@@ -38,7 +38,11 @@ from vinelpr.localize.bundle import MapBundle, MapDatabase, read_bundle
 from vinelpr.localize.latency import StageLatency, stopwatch
 from vinelpr.models import DescriptorSpec, ModelDescriber
 from vinelpr.models.fold import fold_batchnorm
-from vinelpr.models.precision import native_bfloat16, set_product_precision
+from vinelpr.models.precision import (
+    DEFAULT_MIN_WEIGHTS,
+    native_bfloat16,
+    set_product_precision,
+)
 from vinelpr.preprocess.backbone import ModelInputConfig, preprocess_cloud
 from vinelpr.rerank.geometry import scan_context_of_cloud
 from vinelpr.retrieval import IndexConfig, build_index, rerank_search
@@ -230,7 +234,13 @@ class Localizer:
         :mod:`vinelpr.models.precision`; ``threads`` and ``product_workers`` as in
         :meth:`load`, None by default: the caller's settings)."""
         model, _ = fold_batchnorm(bundle.build_model(device))
-        set_product_precision(model, precision)
+        reduced = set_product_precision(model, precision)
+        if precision != "float32" and reduced == 0:
+            warnings.warn(
+                f"no convolution of this model is large enough for {precision} products "
+                f"(at least {DEFAULT_MIN_WEIGHTS[precision]:,} weights): all stay float32",
+                stacklevel=2,
+            )
         if precision == "bfloat16" and device == "cpu" and not native_bfloat16():
             warnings.warn(
                 "this CPU has no native bfloat16 products (AVX512-BF16 or AMX): "
