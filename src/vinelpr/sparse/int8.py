@@ -49,6 +49,7 @@ from torch import Tensor
 from torch.utils.weak import WeakIdKeyDictionary
 
 from vinelpr.sparse.errors import SparseTensorError
+from vinelpr.sparse.functional import _Sides
 from vinelpr.sparse.kernel_map import KernelMap
 from vinelpr.sparse.workers import run_split
 
@@ -256,24 +257,21 @@ def int8_conv(x: Tensor, weight: Tensor, kmap: KernelMap, transposed: bool) -> T
     """Apply ``kmap`` (A -> B, or B -> A when ``transposed``) to float32 features ``x``
     with int8 products of ``weight`` (K, C_in, C_out); float32 outputs, no autograd."""
     _check(x, weight)
-    n_in, n_out = (kmap.n_b, kmap.n_a) if transposed else (kmap.n_a, kmap.n_b)
-    if x.shape[0] != n_in:
-        raise SparseTensorError(f"expected {n_in} input rows, got {x.shape[0]}")
+    sides = _Sides(kmap, transposed)
+    if x.shape[0] != sides.n_in:
+        raise SparseTensorError(f"expected {sides.n_in} input rows, got {x.shape[0]}")
     w = int8_weights(weight)
     c_in, c_out = weight.shape[1], weight.shape[2]
     x = x.contiguous()
     scale, zero_point = input_quantization(x)
     product = _product_op()
     ident = kmap.identity_offset
-    if ident is not None and n_in:
+    if ident is not None and sides.n_in:
         out = product(x, scale, zero_point, w.packed[ident])
     else:
-        out = x.new_zeros((n_out, c_out))
-    counts = kmap.counts
-    offsets = [k for k, c in enumerate(counts) if c and k != ident]
-    for group in _groups(counts, offsets, c_out):
-        a_idx, b_idx, bounds = kmap.joined_pairs(tuple(group))
-        in_idx, out_idx = (b_idx, a_idx) if transposed else (a_idx, b_idx)
+        out = x.new_zeros((sides.n_out, c_out))
+    for group in _groups(kmap.counts, sides.offsets(), c_out):
+        in_idx, out_idx, bounds = sides.joined(tuple(group))
         gathered = x.index_select(0, in_idx)
         products = x.new_empty((in_idx.numel(), c_out))
 
