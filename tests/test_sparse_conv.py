@@ -931,6 +931,22 @@ def test_items_are_shared_between_both_threads_and_errors_reach_the_caller(monke
 # --------------------------------------------------------------------------- product dtype
 
 
+def run_with_product_dtype(conv, coords, feats, dtype):
+    """``conv``'s outputs on ``(coords, feats)`` without autograd in float32 and then with
+    its products in ``dtype``; checks that the latter are float32 on the same coordinates
+    and that a forward autograd records still gives the float32 outputs."""
+    x = SparseTensor(coords, feats)
+    with torch.no_grad():
+        full = conv(x)
+    conv.set_product_dtype(dtype)
+    with torch.no_grad():
+        reduced = conv(x)
+    assert reduced.feats.dtype == torch.float32 and torch.equal(reduced.coords, full.coords)
+    tracked = conv(SparseTensor(coords, feats.clone().requires_grad_(True)))
+    torch.testing.assert_close(tracked.feats.detach(), full.feats)  # autograd: float32
+    return full, reduced
+
+
 def _rounded(t: torch.Tensor) -> torch.Tensor:
     """``t`` rounded to bfloat16, in float64 (the operands the bfloat16 products see)."""
     return t.to(torch.bfloat16).double()
@@ -958,20 +974,12 @@ def test_bfloat16_products_match_the_dense_reference_on_rounded_operands(
     coords = random_coords(40 + k + t, (900, 600), extent=12, origin=-6)
     gen = torch.Generator().manual_seed(k * 10 + t)
     feats = torch.randn(coords.shape[0], c_in, generator=gen)
-    x = SparseTensor(coords, feats)
     conv = Conv3d(c_in, c_out, k, stride=t, algorithm=algorithm)
-    with torch.no_grad():
-        full = conv(x)
-    conv.set_product_dtype(torch.bfloat16)
-    with torch.no_grad():
-        y = conv(x)
-    assert y.feats.dtype == torch.float32 and torch.equal(y.coords, full.coords)
+    full, y = run_with_product_dtype(conv, coords, feats, torch.bfloat16)
     ref = dense_conv(coords, _rounded(feats), _rounded(conv.weight.detach()), k, t, 1, y.coords)
     scale = float(ref.abs().max())
     assert float((y.feats.double() - ref).abs().max()) <= 1e-2 * scale
     assert not torch.equal(y.feats, full.feats)  # the products did run in bfloat16
-    tracked = conv(SparseTensor(coords, feats.clone().requires_grad_(True)))
-    torch.testing.assert_close(tracked.feats.detach(), full.feats)  # autograd: float32
 
 
 def test_bfloat16_transposed_products_match_the_dense_reference() -> None:

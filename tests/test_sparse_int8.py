@@ -12,7 +12,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from test_sparse_conv import dense_conv, dense_conv_transpose, random_coords
+from test_sparse_conv import (
+    dense_conv,
+    dense_conv_transpose,
+    random_coords,
+    run_with_product_dtype,
+)
 from vinelpr.sparse import Conv3d, ConvTranspose3d, SparseTensor, SparseTensorError, int8
 from vinelpr.sparse.int8 import (
     ACTIVATION_LEVELS,
@@ -56,22 +61,14 @@ def test_int8_products_match_the_dense_reference_on_quantized_operands(
 ) -> None:
     coords = random_coords(60 + k + t, (900, 600), extent=12, origin=-6)
     feats = _skewed(coords.shape[0], c_in, k * 10 + t)
-    x = SparseTensor(coords, feats)
     conv = Conv3d(c_in, c_out, k, stride=t)
-    with torch.no_grad():
-        full = conv(x)
-    conv.set_product_dtype(torch.int8)
-    with torch.no_grad():
-        y = conv(x)
-    assert y.feats.dtype == torch.float32 and torch.equal(y.coords, full.coords)
+    full, y = run_with_product_dtype(conv, coords, feats, torch.int8)
     weight = int8_weights(conv.weight).dequantized().double()
     ref = dense_conv(coords, _levels(feats), weight, k, t, 1, y.coords)
     assert float((y.feats.double() - ref).abs().max()) <= _tolerance(feats, weight, ref)
     # against the float32 convolution: the quantization's error, a few percent at most
     error = (y.feats - full.feats).norm() / full.feats.norm()
     assert 0 < float(error) < 3e-2
-    tracked = conv(SparseTensor(coords, feats.clone().requires_grad_(True)))
-    torch.testing.assert_close(tracked.feats.detach(), full.feats)  # autograd: float32
 
 
 def test_int8_transposed_products_match_the_dense_reference() -> None:
