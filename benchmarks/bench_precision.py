@@ -5,7 +5,10 @@ Part 1 (speed, no data needed): the full-size fused MinkUNeXt-VINE (untrained we
 BatchNorm folded as in ``vinelpr localize``) on simulated fused 'tiny' scans, one scan
 per forward, float32 and ``--precision`` products timed back to back (alternating order)
 on new scans in each round (as on a robot: the products' kernels are set up per shape);
-printed: the medians and the median of the per-round ratios with their spread.
+printed: the medians and the median of the per-round ratios with their spread. With
+``--per-layer``, every convolution timed by forward hooks instead, all of them in
+``--precision`` against float32, alternated scan by scan, with what the precision's
+default choice of layers takes.
 
 Part 2 (recall, with ``--run``): a trained run (a folder of named models such as the
 demo's ``runs/demo``, with ``--sensor``), every scan of its evaluation described in both
@@ -18,6 +21,7 @@ and how often the top-1 candidate is the same as float32's.
     python benchmarks/bench_precision.py [--precision int8] [--rounds 9]
         [--threads 1 --product-workers 2]
     python benchmarks/bench_precision.py --data runs/demo/data --warmup 300 --scans 16
+    python benchmarks/bench_precision.py --precision int8 --per-layer --scans 8
     python benchmarks/bench_precision.py --run runs/demo --sensor fused [--precision int8] \
         [--head runs/demo/models/fused/rerank_q_d_sc.pt]
 """
@@ -44,7 +48,8 @@ def speed(args: argparse.Namespace) -> None:
     from vinelpr.fusion import fuse_pair
     from vinelpr.models import ModelDescriber, build_model
     from vinelpr.models.fold import fold_batchnorm
-    from vinelpr.models.precision import native_bfloat16, set_product_precision
+    from vinelpr.models.precision import layer_choice, native_bfloat16, set_product_precision
+    from vinelpr.sparse.conv import _ConvBase
     from vinelpr.sparse.products import cpu_capability
 
     torch.manual_seed(0)
@@ -74,11 +79,17 @@ def speed(args: argparse.Namespace) -> None:
         f"products: {'yes' if native_bfloat16() else 'no'}"
     )
     for precision in order:  # warm-up on scans of their own (and the reduced weight copies)
-        set_product_precision(model, precision, args.min_weights)
+        chosen = set_product_precision(model, precision, args.min_weights, args.min_matrix)
         describer.describe_clouds(warmup)
+    convs = sum(isinstance(m, _ConvBase) for m in model.modules())
+    choice = layer_choice(reduced, args.min_weights, args.min_matrix)
+    if args.per_layer:
+        per_layer(model, describer, reduced, timed)
+        return
+    print(f"  {chosen} of {convs} convolutions in {reduced} ({choice})")
     for r, scans in enumerate(rounds):
         for precision in order if r % 2 == 0 else order[::-1]:
-            set_product_precision(model, precision, args.min_weights)
+            set_product_precision(model, precision, args.min_weights, args.min_matrix)
             t0 = time.perf_counter()
             describer.describe_clouds(scans)
             times[precision].append(1e3 * (time.perf_counter() - t0) / len(scans))
@@ -88,6 +99,68 @@ def speed(args: argparse.Namespace) -> None:
         f"{reduced} {statistics.median(times[reduced]):.1f} ms; float32 / {reduced} "
         f"{statistics.median(ratios):.2f}x (rounds {min(ratios):.2f}-{max(ratios):.2f}x, "
         f"{args.rounds} rounds)"
+    )
+
+
+def per_layer(model, describer, reduced: str, scans: list) -> None:
+    """Every convolution timed by forward hooks, in float32 and with all of them in
+    ``reduced``, alternating scan by scan; the ratio is the median over the scans."""
+    from vinelpr.models.precision import layer_choice, set_product_precision
+    from vinelpr.sparse.conv import _ConvBase
+
+    convs = [(name, m) for name, m in model.named_modules() if isinstance(m, _ConvBase)]
+    spent = {p: {name: [] for name, _ in convs} for p in ("float32", reduced)}
+    started: dict[str, float] = {}
+    current = ["float32"]
+
+    def start(name: str):
+        return lambda *_: started.__setitem__(name, time.perf_counter())
+
+    def stop(name: str):
+        return lambda *_: spent[current[0]][name].append(time.perf_counter() - started[name])
+
+    handles = [
+        h
+        for name, m in convs
+        for h in (m.register_forward_pre_hook(start(name)), m.register_forward_hook(stop(name)))
+    ]
+    order = ["float32", reduced]
+    try:
+        for i, scan in enumerate(scans):
+            for precision in order if i % 2 == 0 else order[::-1]:
+                set_product_precision(model, precision, min_weights=0)
+                current[0] = precision
+                describer.describe_clouds([scan])
+    finally:
+        for handle in handles:
+            handle.remove()
+    default = layer_choice(reduced)
+    print(
+        f"  per layer, every convolution in {reduced} against float32, alternated scan by "
+        f"scan over {len(scans)} scans (medians in ms; ratio: the median over the scans of "
+        f"float32 / {reduced} time, with its quartiles); default: what `--precision "
+        f"{reduced}` takes ({default})"
+    )
+    print(
+        f"  {'layer':30s} {'weight':>16s} {'float32':>8s} {reduced:>8s}  ratio  "
+        "quartiles    default"
+    )
+    total = {p: 0.0 for p in order}
+    for name, conv in convs:
+        a, b = spent["float32"][name], spent[reduced][name]
+        ratios = sorted(x / y for x, y in zip(a, b, strict=True))
+        q1, q2, q3 = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios * 3
+        ms = {p: 1e3 * statistics.median(spent[p][name]) for p in order}
+        for p in order:
+            total[p] += ms[p]
+        takes = reduced if default.takes(conv.weight) else "float32"
+        print(
+            f"  {name:30s} {tuple(conv.weight.shape)!s:>16s} {ms['float32']:8.2f} "
+            f"{ms[reduced]:8.2f} {q2:5.2f}x {q1:.2f}-{q3:.2f}x  {takes}"
+        )
+    print(
+        f"  sum of the layers' medians: float32 {total['float32']:.1f} ms, "
+        f"{reduced} {total[reduced]:.1f} ms"
     )
 
 
@@ -122,7 +195,7 @@ def recall(args: argparse.Namespace) -> None:
     reduced = args.precision
     described = {}
     for precision in ("float32", reduced):
-        chosen = set_product_precision(model, precision, args.min_weights)
+        chosen = set_product_precision(model, precision, args.min_weights, args.min_matrix)
         if precision == reduced:
             print(f"  {chosen} convolutions in {reduced}")
         t0 = time.perf_counter()
@@ -190,7 +263,20 @@ def main() -> None:
         type=int,
         default=None,
         help="convolutions with at least this many weights take the reduced precision "
-        "(default: the precision's own, as in vinelpr localize; 0: every convolution)",
+        "(default, with --min-matrix unset: the precision's own, as in vinelpr localize; "
+        "0: every convolution)",
+    )
+    parser.add_argument(
+        "--min-matrix",
+        type=int,
+        default=None,
+        help="... and at least this many weights per kernel offset (C_in x C_out)",
+    )
+    parser.add_argument(
+        "--per-layer",
+        action="store_true",
+        help="part 1 per convolution instead: every one in --precision against float32, "
+        "timed by forward hooks, alternated scan by scan",
     )
     args = parser.parse_args()
 

@@ -402,7 +402,7 @@ def test_reduced_precision_products_localise_like_float32(
         pytest.skip("no FBGEMM int8 products here")
     with pytest.warns(UserWarning, match="large enough"):  # this small model, as it is
         Localizer.load(setup["bundle"], top_k=25, precision=name)
-    monkeypatch.setitem(precision.DEFAULT_MIN_WEIGHTS, name, 2000)
+    monkeypatch.setitem(precision.DEFAULT_CHOICE, name, precision.LayerChoice(min_weights=2000))
     full = Localizer.load(setup["bundle"], top_k=25)
     reduced = Localizer.load(setup["bundle"], top_k=25, precision=name)
     convs = [m for m in reduced.describer.model.modules() if hasattr(m, "product_dtype")]

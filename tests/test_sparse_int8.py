@@ -177,22 +177,36 @@ def test_int8_products_refuse_clearly_where_fbgemm_is_missing(monkeypatch) -> No
         Conv3d(4, 5, 3).set_product_dtype(torch.int8)
 
 
-def test_int8_precision_picks_the_widest_layers_of_the_full_size_model() -> None:
+def test_int8_precision_picks_the_wide_layers_of_the_full_size_model() -> None:
+    """By default int8 takes the convolutions of at least 2^15 weights per kernel offset:
+    the full-size model's k3 layers from 128 <-> 512 channels up, its 1x1 layers of
+    128 x 256 and 320 x 192, and its k2 transposed layers onto stride 8 and 4."""
     from vinelpr.models import build_model
-    from vinelpr.models.precision import INT8_MIN_WEIGHTS, set_product_precision
+    from vinelpr.models.precision import INT8_MIN_MATRIX, set_product_precision
     from vinelpr.sparse.conv import _ConvBase
 
     model = build_model("minkunext_vine").eval()
-    assert set_product_precision(model, "int8") == 4
-    chosen = sorted(
-        tuple(m.weight.shape)
-        for m in model.modules()
-        if isinstance(m, _ConvBase) and m.product_dtype == torch.int8
-    )
-    assert chosen == [(27, 192, 768), (27, 256, 1024), (27, 768, 192), (27, 1024, 256)]
-    assert all(
-        m.weight.numel() < INT8_MIN_WEIGHTS
-        for m in model.modules()
-        if isinstance(m, _ConvBase) and m.product_dtype is None
-    )
+    assert set_product_precision(model, "int8") == 12
+    convs = [m for m in model.modules() if isinstance(m, _ConvBase)]
+    chosen = sorted(tuple(m.weight.shape) for m in convs if m.product_dtype == torch.int8)
+    assert chosen == [
+        (1, 128, 256),
+        (1, 128, 256),
+        (1, 320, 192),
+        (1, 320, 192),
+        (8, 192, 192),
+        (8, 256, 192),
+        (27, 128, 512),
+        (27, 192, 768),
+        (27, 256, 1024),
+        (27, 512, 128),
+        (27, 768, 192),
+        (27, 1024, 256),
+    ]
+    kept = [m.weight.shape for m in convs if m.product_dtype is None]
+    assert kept and all(shape[1] * shape[2] < INT8_MIN_MATRIX for shape in kept)
+    # explicit thresholds replace the default: all weights, then per offset as well
+    assert set_product_precision(model, "int8", min_weights=1 << 21) == 4
+    assert set_product_precision(model, "int8", min_weights=1 << 20, min_matrix=1 << 16) == 6
+    assert set_product_precision(model, "int8", min_weights=0) == len(convs)
     assert set_product_precision(model, "float32") == 0

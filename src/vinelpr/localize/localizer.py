@@ -39,7 +39,7 @@ from vinelpr.localize.latency import StageLatency, stopwatch
 from vinelpr.models import DescriptorSpec, ModelDescriber
 from vinelpr.models.fold import fold_batchnorm
 from vinelpr.models.precision import (
-    DEFAULT_MIN_WEIGHTS,
+    layer_choice,
     native_bfloat16,
     set_product_precision,
 )
@@ -238,7 +238,7 @@ class Localizer:
         if precision != "float32" and reduced == 0:
             warnings.warn(
                 f"no convolution of this model is large enough for {precision} products "
-                f"(at least {DEFAULT_MIN_WEIGHTS[precision]:,} weights): all stay float32",
+                f"({layer_choice(precision)}): all stay float32",
                 stacklevel=2,
             )
         if precision == "bfloat16" and device == "cpu" and not native_bfloat16():

@@ -39,6 +39,7 @@ times the whole model and measures what the quantization does to recall.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -74,6 +75,12 @@ WEIGHT_LEVELS = 127
 GROUP_BYTES = 1 << 23
 #: The quantized engine whose kernels the products use.
 ENGINE = "fbgemm"
+#: Around the products: torch checks every argument of an operator for
+#: ``__torch_function__``, and for the packed weight (a script object) that lookup fails
+#: through a C++ exception and a formatted error, about 28 us of every product (13 against
+#: 41 us for a 1 x 32 x 32 product on a 2-core AVX2 EPYC). The arguments are plain
+#: tensors, so the check is switched off (per thread) where the products run.
+_plain_arguments = getattr(torch._C, "DisableTorchFunctionSubclass", contextlib.nullcontext)
 
 
 class _Probe:
@@ -234,7 +241,8 @@ def int8_pointwise(x: Tensor, weight: Tensor) -> Tensor:
     if x.shape[0] == 0:
         return x.new_zeros((0, w.out_channels))
     scale, zero_point = input_quantization(x)
-    return _product_op()(x.contiguous(), scale, zero_point, w.packed[0])
+    with _plain_arguments():
+        return _product_op()(x.contiguous(), scale, zero_point, w.packed[0])
 
 
 def _groups(counts: Sequence[int], offsets: Sequence[int], columns: int) -> list[list[int]]:
@@ -267,7 +275,8 @@ def int8_conv(x: Tensor, weight: Tensor, kmap: KernelMap, transposed: bool) -> T
     product = _product_op()
     ident = kmap.identity_offset
     if ident is not None and sides.n_in:
-        out = product(x, scale, zero_point, w.packed[ident])
+        with _plain_arguments():
+            out = product(x, scale, zero_point, w.packed[ident])
     else:
         out = x.new_zeros((sides.n_out, c_out))
     for group in _groups(kmap.counts, sides.offsets(), c_out):
@@ -282,9 +291,10 @@ def int8_conv(x: Tensor, weight: Tensor, kmap: KernelMap, transposed: bool) -> T
             bounds: list[int] = bounds,
             group: list[int] = group,
         ) -> None:
-            for j in items:
-                s, e = bounds[j], bounds[j + 1]
-                products[s:e] = product(gathered[s:e], scale, zero_point, w.packed[group[j]])
+            with _plain_arguments():
+                for j in items:
+                    s, e = bounds[j], bounds[j + 1]
+                    products[s:e] = product(gathered[s:e], scale, zero_point, w.packed[group[j]])
 
         run_split(run, range(len(group)), in_idx.numel() * c_in * c_out)
         out.index_add_(0, out_idx, products)
