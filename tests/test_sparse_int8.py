@@ -9,6 +9,8 @@ sum (8-bit inputs on AVX2) would miss by percents.
 
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 import torch
 
@@ -125,6 +127,35 @@ def test_large_maps_scatter_in_groups_of_offsets(monkeypatch) -> None:
         monkeypatch.setattr(int8, "GROUP_BYTES", 1)  # every offset on its own
         grouped = int8_conv(x, weight, kmap, transposed=False)
     assert torch.equal(whole, grouped)
+
+
+def test_the_products_leave_torch_function_dispatch_as_they_found_it() -> None:
+    """The products switch torch's __torch_function__ check off only around themselves:
+    the same results as with the check on, and a tensor subclass's override still runs
+    afterwards on this thread."""
+    coords = random_coords(9, (400,), extent=10)
+    x = _skewed(coords.shape[0], 8, 3)
+    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
+    weight = torch.randn(27, 8, 12)
+    with torch.no_grad():
+        fast = int8_conv(x, weight, kmap, transposed=False)
+    assert torch._C._is_torch_function_enabled()
+
+    seen: list[str] = []
+
+    class Tagged(torch.Tensor):
+        @classmethod
+        def __torch_function__(cls, func, types, args=(), kwargs=None):
+            seen.append(getattr(func, "__name__", str(func)))
+            return super().__torch_function__(func, types, args, kwargs or {})
+
+    torch.ones(2).as_subclass(Tagged).sum()
+    assert "sum" in seen
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(int8, "_plain_arguments", contextlib.nullcontext)
+        with torch.no_grad():
+            checked = int8_conv(x, weight, kmap, transposed=False)
+    assert torch.equal(fast, checked)
 
 
 def test_the_int8_weights_follow_the_weight() -> None:
