@@ -73,7 +73,12 @@ def speed(args: argparse.Namespace) -> None:
     source = args.data or "simulated 'tiny'"
     print(
         f"full-size fused MinkUNeXt-VINE, BatchNorm folded; {len(warmup)} warm-up scans, then "
-        f"{len(rounds[0])} new {source} fused scans per round, one per forward; "
+        + (
+            f"{len(timed)} new {source} fused scans"
+            if args.per_layer
+            else f"{len(rounds[0])} new {source} fused scans per round"
+        )
+        + ", one per forward; "
         f"{torch.get_num_threads()} torch thread(s), {args.product_workers} product "
         f"worker(s); CPU capability {cpu_capability() or 'unknown'}; native bfloat16 "
         f"products: {'yes' if native_bfloat16() else 'no'}"

@@ -29,12 +29,15 @@ self-test on first use (:func:`int8_available`) checks that they and the product
 there and exact, and :func:`require_int8` raises a clear error where they are not.
 
 Measured on a 2-core AMD EPYC with AVX2 (one torch thread and two product workers,
-full-size MinkUNeXt-VINE, simulated fused 'tiny' scans): per layer 1.55-1.61x faster for
-the 256 <-> 1024-channel k3 convolutions, 1.18-1.24x for 192 <-> 768, but 0.86-0.92x
-for 128 <-> 512 and 0.60-0.67x for 64 <-> 256, where a product's fixed cost (about
-22 us, against 2 us for ``torch.mm``) outweighs the faster arithmetic; hence the layers
-chosen by :data:`vinelpr.models.precision.INT8_MIN_WEIGHTS`. ``benchmarks/bench_precision.py``
-times the whole model and measures what the quantization does to recall.
+full-size MinkUNeXt-VINE, simulated fused 'tiny' scans, ``benchmarks/bench_precision.py
+--precision int8 --per-layer``): per layer 1.96-2.00x faster for the 256 <-> 1024-channel
+k3 convolutions, 1.46-1.50x for 192 <-> 768, 1.16-1.27x for 128 <-> 512 and 1.13-1.48x
+for the 1x1 and k2 convolutions of 128 x 256 to 320 x 192 channels, but 0.20-1.07x for
+those of 128 x 128 channels and fewer (0.94x at most for the k3 ones), where a product's
+fixed cost (about 13 us, against 2.6 us for ``torch.mm``) outweighs the faster
+arithmetic; hence the layers chosen by
+:data:`vinelpr.models.precision.INT8_MIN_MATRIX`. The same script times the whole model
+and measures what the quantization does to recall.
 """
 
 from __future__ import annotations
