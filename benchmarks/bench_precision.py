@@ -86,11 +86,11 @@ def speed(args: argparse.Namespace) -> None:
     for precision in order:  # warm-up on scans of their own (and the reduced weight copies)
         chosen = set_product_precision(model, precision, args.min_weights, args.min_matrix)
         describer.describe_clouds(warmup)
-    convs = sum(isinstance(m, _ConvBase) for m in model.modules())
-    choice = layer_choice(reduced, args.min_weights, args.min_matrix)
     if args.per_layer:
         per_layer(model, describer, reduced, timed)
         return
+    convs = sum(isinstance(m, _ConvBase) for m in model.modules())
+    choice = layer_choice(reduced, args.min_weights, args.min_matrix)
     print(f"  {chosen} of {convs} convolutions in {reduced} ({choice})")
     for r, scans in enumerate(rounds):
         for precision in order if r % 2 == 0 else order[::-1]:
