@@ -22,6 +22,7 @@ and how often the top-1 candidate is the same as float32's.
         [--threads 1 --product-workers 2]
     python benchmarks/bench_precision.py --data runs/demo/data --warmup 300 --scans 16
     python benchmarks/bench_precision.py --precision int8 --per-layer --scans 8
+    python benchmarks/bench_precision.py --precision int8 --batch 4 --scans 8
     python benchmarks/bench_precision.py --run runs/demo --sensor fused [--precision int8] \
         [--head runs/demo/models/fused/rerank_q_d_sc.pt]
 """
@@ -63,7 +64,7 @@ def speed(args: argparse.Namespace) -> None:
     fusion = FusionConfig()
     clouds = [fuse_pair(livox, velodyne, extrinsic, fusion).points for livox, velodyne in pairs]
     model, _ = fold_batchnorm(build_model("minkunext_vine").eval())
-    describer = ModelDescriber(model, batch_size=1)
+    describer = ModelDescriber(model, batch_size=args.batch)
     reduced = args.precision
     times: dict[str, list[float]] = {"float32": [], reduced: []}
     order = ["float32", reduced]
@@ -78,8 +79,8 @@ def speed(args: argparse.Namespace) -> None:
             if args.per_layer
             else f"{len(rounds[0])} new {source} fused scans per round"
         )
-        + ", one per forward; "
-        f"{torch.get_num_threads()} torch thread(s), {args.product_workers} product "
+        + (", one per forward; " if args.batch == 1 else f", {args.batch} per forward; ")
+        + f"{torch.get_num_threads()} torch thread(s), {args.product_workers} product "
         f"worker(s); CPU capability {cpu_capability() or 'unknown'}; native bfloat16 "
         f"products: {'yes' if native_bfloat16() else 'no'}"
     )
@@ -278,12 +279,20 @@ def main() -> None:
         help="... and at least this many weights per kernel offset (C_in x C_out)",
     )
     parser.add_argument(
+        "--batch",
+        type=int,
+        default=1,
+        help="scans per forward in part 1 (vinelpr localize queues 4; --scans a multiple)",
+    )
+    parser.add_argument(
         "--per-layer",
         action="store_true",
         help="part 1 per convolution instead: every one in --precision against float32, "
         "timed by forward hooks, alternated scan by scan",
     )
     args = parser.parse_args()
+    if args.batch < 1 or (args.per_layer and args.batch > 1):
+        parser.error("--batch must be at least 1, and 1 with --per-layer")
 
     from vinelpr.localize.localizer import set_inference_threads
 
