@@ -98,7 +98,7 @@ def test_int8_results_do_not_depend_on_the_product_workers() -> None:
     real = workers.run_split
 
     def counting(run, items, work):
-        calls.append(workers.splits(len(items), work))
+        calls.append((workers.splits(len(items), work), len(items)))
         return real(run, items, work)
 
     before = torch.get_num_threads()
@@ -113,7 +113,9 @@ def test_int8_results_do_not_depend_on_the_product_workers() -> None:
         int8.run_split = real
         workers.set_product_workers(1)
         torch.set_num_threads(before)
-    assert any(calls)  # the offsets were shared
+    assert any(shared for shared, _ in calls)  # the offsets were shared
+    # the 26 offsets' products and the centre product, shared too (the first group's lead)
+    assert sum(count for _, count in calls) == 27
     assert torch.equal(serial, split)
 
 

@@ -14,7 +14,8 @@ torch's x86 CPU wheel:
 - the per-offset arithmetic whatever the layer's plan: the centre product over every row,
   then for the other offsets one gather of the input rows, a product per offset and one
   ``index_add_`` into the outputs, in groups of offsets whose products fit
-  :data:`GROUP_BYTES`, the offsets shared over the product workers (:mod:`.workers`).
+  :data:`GROUP_BYTES`, the products shared over the product workers (:mod:`.workers`),
+  the centre product first in the first group's share-out.
 
 Seven bits of input and not eight: FBGEMM's AVX2 kernels add pairs of uint8 x int8
 products in 16-bit lanes, which saturate with 8-bit inputs; with 7 bits a pair sums to
@@ -276,15 +277,21 @@ def int8_conv(x: Tensor, weight: Tensor, kmap: KernelMap, transposed: bool) -> T
     scale, zero_point = input_quantization(x)
     product = _product_op()
     ident = kmap.identity_offset
-    if ident is not None and sides.n_in:
+    centre = w.packed[ident] if ident is not None and sides.n_in else None
+    groups = _groups(kmap.counts, sides.offsets(), c_out)
+    out = x.new_zeros((sides.n_out, c_out)) if centre is None else None
+    if centre is not None and not groups:
         with _plain_arguments():
-            out = product(x, scale, zero_point, w.packed[ident])
-    else:
-        out = x.new_zeros((sides.n_out, c_out))
-    for group in _groups(kmap.counts, sides.offsets(), c_out):
+            out = product(x, scale, zero_point, centre)
+    for g, group in enumerate(groups):
         in_idx, out_idx, bounds = sides.joined(tuple(group))
         gathered = x.index_select(0, in_idx)
         products = x.new_empty((in_idx.numel(), c_out))
+        # the centre product (the outputs' first value) leads the first group's split, so
+        # that the helper starts on the offsets while the calling thread computes it
+        lead = centre if g == 0 else None
+        first = 0 if lead is None else 1
+        found: list[Tensor] = []
 
         def run(
             items: Sequence[int],
@@ -292,12 +299,24 @@ def int8_conv(x: Tensor, weight: Tensor, kmap: KernelMap, transposed: bool) -> T
             products: Tensor = products,
             bounds: list[int] = bounds,
             group: list[int] = group,
+            lead: Any = lead,
+            first: int = first,
+            found: list[Tensor] = found,
         ) -> None:
             with _plain_arguments():
                 for j in items:
-                    s, e = bounds[j], bounds[j + 1]
-                    products[s:e] = product(gathered[s:e], scale, zero_point, w.packed[group[j]])
+                    if j < first:
+                        found.append(product(x, scale, zero_point, lead))
+                        continue
+                    s, e = bounds[j - first], bounds[j - first + 1]
+                    packed = w.packed[group[j - first]]
+                    products[s:e] = product(gathered[s:e], scale, zero_point, packed)
 
-        run_split(run, range(len(group)), in_idx.numel() * c_in * c_out)
+        rows = in_idx.numel() + first * x.shape[0]
+        run_split(run, range(first + len(group)), rows * c_in * c_out)
+        if found:
+            out = found[0]
+        assert out is not None
         out.index_add_(0, out_idx, products)
+    assert out is not None
     return out
