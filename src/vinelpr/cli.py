@@ -997,8 +997,10 @@ def map_info(bundle: Path) -> None:
     show_default=True,
     help="Precision of the sparse convolutions' products; bfloat16 needs a CPU with "
     "AVX512-BF16 or AMX to be faster, and then gains little over float32's oneDNN products; "
-    "int8 (x86-64, the widest layers) made the forward about 1.1x faster on an AVX2 CPU "
-    "(benchmarks/bench_precision.py measures speed and recall).",
+    "int8 (x86-64, the layers of at least 2^15 weights per kernel offset) made the "
+    "full-size model's forward 1.13-1.31x faster on an AVX2 CPU; descriptors moved by "
+    "3.6e-3 (median, the demo's model with every layer in int8; "
+    "benchmarks/bench_precision.py measures speed and recall).",
 )
 @_friendly_errors
 def localize(
