@@ -88,7 +88,7 @@ def test_int8_transposed_products_match_the_dense_reference() -> None:
 
 
 def test_int8_results_do_not_depend_on_the_product_workers() -> None:
-    from vinelpr.sparse import workers
+    from vinelpr.sparse import functional, workers
 
     coords = random_coords(5, (3000, 2000), extent=16)
     x = SparseTensor(coords, _skewed(coords.shape[0], 64, 1))
@@ -107,10 +107,10 @@ def test_int8_results_do_not_depend_on_the_product_workers() -> None:
         with torch.inference_mode():
             serial = conv(x).feats
             workers.set_product_workers(2)
-            int8.run_split = counting
+            functional.run_split = counting  # the share-out int8 shares with float32
             split = conv(x).feats
     finally:
-        int8.run_split = real
+        functional.run_split = real
         workers.set_product_workers(1)
         torch.set_num_threads(before)
     assert any(shared for shared, _ in calls)  # the offsets were shared
@@ -119,11 +119,17 @@ def test_int8_results_do_not_depend_on_the_product_workers() -> None:
     assert torch.equal(serial, split)
 
 
-def test_large_maps_scatter_in_groups_of_offsets(monkeypatch) -> None:
-    coords = random_coords(9, (1500,), extent=12)
-    x = _skewed(coords.shape[0], 8, 2)
+def _submanifold_case(voxels: int, extent: int, seed: int):
+    """Skewed 8-channel features on random voxels, their k3 submanifold map and a random
+    (27, 8, 12) weight."""
+    coords = random_coords(9, (voxels,), extent=extent)
+    x = _skewed(coords.shape[0], 8, seed)
     kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
-    weight = torch.randn(27, 8, 12)
+    return x, kmap, torch.randn(27, 8, 12)
+
+
+def test_large_maps_scatter_in_groups_of_offsets(monkeypatch) -> None:
+    x, kmap, weight = _submanifold_case(1500, 12, 2)
     with torch.no_grad():
         whole = int8_conv(x, weight, kmap, transposed=False)
         monkeypatch.setattr(int8, "GROUP_BYTES", 1)  # every offset on its own
@@ -135,10 +141,7 @@ def test_the_products_leave_torch_function_dispatch_as_they_found_it() -> None:
     """The products switch torch's __torch_function__ check off only around themselves:
     the same results as with the check on, and a tensor subclass's override still runs
     afterwards on this thread."""
-    coords = random_coords(9, (400,), extent=10)
-    x = _skewed(coords.shape[0], 8, 3)
-    kmap = build_kernel_map(coords, coords, 1, kernel_offsets(3), same=True)
-    weight = torch.randn(27, 8, 12)
+    x, kmap, weight = _submanifold_case(400, 10, 3)
     with torch.no_grad():
         fast = int8_conv(x, weight, kmap, transposed=False)
     assert torch._C._is_torch_function_enabled()

@@ -298,29 +298,56 @@ def _joined(sides: _Sides, offsets: list[int], channels: int, x: Tensor) -> bool
 def _joined_products(
     x: Tensor, weight: Tensor, sides: _Sides, offsets: list[int], centre: Tensor | None = None
 ) -> tuple[Tensor | None, Tensor, Tensor]:
-    """The joined pass's products: one gather, then a product per offset (each offset's
-    rows padded with its neighbours', no copy) written into its rows of one buffer, shared
-    over the product workers, led by ``x @ centre`` when given; returns that centre
-    product (or None), the buffer and the outputs its rows add to."""
+    """The joined pass's products (:func:`shared_joined_products`): each offset's rows
+    padded with its neighbours', no copy, led by ``x @ centre`` when given; returns that
+    centre product (or None), the buffer and the outputs its rows add to."""
     _, c_in, c_out = weight.shape
+    multiply = _offset_products(weight, x)
+    lead = None if centre is None else (lambda: forward_rows(x, 0, x.shape[0], centre))
+    return shared_joined_products(x, sides, offsets, c_out, c_in * c_out, multiply, lead)
+
+
+def shared_joined_products(
+    x: Tensor,
+    sides: _Sides,
+    offsets: Sequence[int],
+    c_out: int,
+    work_per_row: int,
+    product: Callable[..., object],
+    lead: Callable[[], Tensor] | None = None,
+    context: Callable[[], Any] | None = None,
+) -> tuple[Tensor | None, Tensor, Tensor]:
+    """One gather of the input rows of ``offsets``, then ``product(gathered, start, stop,
+    k, out=rows)`` per offset writing its rows of one buffer, shared over the product workers
+    (``work_per_row`` multiply-adds per row), led by the item ``lead()`` when given (the
+    centre product: the calling thread starts on it while the helper wakes up and takes
+    offsets); each thread runs its items inside ``context()`` when given. Returns the lead's
+    result (or None), the buffer and the outputs its rows add to."""
     in_idx, out_idx, bounds = sides.joined(tuple(offsets))
     n = in_idx.numel()
-    g = _gather(x, in_idx, x.new_empty((n, c_in)))
+    g = _gather(x, in_idx, x.new_empty((n, x.shape[1])))
     joined = g.new_empty((n, c_out))  # the products, offset after offset (no cat)
-    multiply = _offset_products(weight, g)
-    first = 0 if centre is None else 1  # the item of the first offset
+    first = 0 if lead is None else 1  # the item of the first offset
     found: list[Tensor | None] = [None]
 
-    def products(items: Sequence[int]) -> None:
+    def run(items: Sequence[int]) -> None:
         for j in items:
             if j < first:
-                found[0] = forward_rows(x, 0, x.shape[0], centre)
+                assert lead is not None
+                found[0] = lead()
                 continue
             s, e = bounds[j - first], bounds[j - first + 1]
-            multiply(g, s, e, offsets[j - first], out=joined[s:e])
+            product(g, s, e, offsets[j - first], out=joined[s:e])
+
+    def products(items: Sequence[int]) -> None:
+        if context is None:
+            run(items)
+            return
+        with context():
+            run(items)
 
     rows = n + (x.shape[0] if first else 0)
-    run_split(products, range(first + len(offsets)), rows * c_in * c_out)
+    run_split(products, range(first + len(offsets)), rows * work_per_row)
     return found[0], joined, out_idx
 
 

@@ -14,8 +14,9 @@ torch's x86 CPU wheel:
 - the per-offset arithmetic whatever the layer's plan: the centre product over every row,
   then for the other offsets one gather of the input rows, a product per offset and one
   ``index_add_`` into the outputs, in groups of offsets whose products fit
-  :data:`GROUP_BYTES`, the products shared over the product workers (:mod:`.workers`),
-  the centre product first in the first group's share-out.
+  :data:`GROUP_BYTES`, the products shared over the product workers with the centre
+  product first, by the float32 engine's joined pass
+  (:func:`~vinelpr.sparse.functional.shared_joined_products`).
 
 Seven bits of input and not eight: FBGEMM's AVX2 kernels add pairs of uint8 x int8
 products in 16-bit lanes, which saturate with 8-bit inputs; with 7 bits a pair sums to
@@ -53,9 +54,8 @@ from torch import Tensor
 from torch.utils.weak import WeakIdKeyDictionary
 
 from vinelpr.sparse.errors import SparseTensorError
-from vinelpr.sparse.functional import _Sides
+from vinelpr.sparse.functional import _Sides, shared_joined_products
 from vinelpr.sparse.kernel_map import KernelMap
-from vinelpr.sparse.workers import run_split
 
 __all__ = [
     "ACTIVATION_LEVELS",
@@ -275,48 +275,30 @@ def int8_conv(x: Tensor, weight: Tensor, kmap: KernelMap, transposed: bool) -> T
     c_in, c_out = weight.shape[1], weight.shape[2]
     x = x.contiguous()
     scale, zero_point = input_quantization(x)
-    product = _product_op()
+    product_op = _product_op()
     ident = kmap.identity_offset
     centre = w.packed[ident] if ident is not None and sides.n_in else None
+
+    def product(g: Tensor, s: int, e: int, k: int, out: Tensor) -> None:
+        out.copy_(product_op(g[s:e], scale, zero_point, w.packed[k]))
+
+    def lead() -> Tensor:
+        return product_op(x, scale, zero_point, centre)
+
     groups = _groups(kmap.counts, sides.offsets(), c_out)
-    out = x.new_zeros((sides.n_out, c_out)) if centre is None else None
-    if centre is not None and not groups:
+    # the outputs start as zeros, the centre product alone, or the first group's lead
+    if centre is None:
+        out = x.new_zeros((sides.n_out, c_out))
+    elif not groups:
         with _plain_arguments():
-            out = product(x, scale, zero_point, centre)
+            out = lead()
     for g, group in enumerate(groups):
-        in_idx, out_idx, bounds = sides.joined(tuple(group))
-        gathered = x.index_select(0, in_idx)
-        products = x.new_empty((in_idx.numel(), c_out))
-        # the centre product (the outputs' first value) leads the first group's split, so
-        # that the helper starts on the offsets while the calling thread computes it
-        lead = centre if g == 0 else None
-        first = 0 if lead is None else 1
-        found: list[Tensor] = []
-
-        def run(
-            items: Sequence[int],
-            gathered: Tensor = gathered,
-            products: Tensor = products,
-            bounds: list[int] = bounds,
-            group: list[int] = group,
-            lead: Any = lead,
-            first: int = first,
-            found: list[Tensor] = found,
-        ) -> None:
-            with _plain_arguments():
-                for j in items:
-                    if j < first:
-                        found.append(product(x, scale, zero_point, lead))
-                        continue
-                    s, e = bounds[j - first], bounds[j - first + 1]
-                    packed = w.packed[group[j - first]]
-                    products[s:e] = product(gathered[s:e], scale, zero_point, packed)
-
-        rows = in_idx.numel() + first * x.shape[0]
-        run_split(run, range(first + len(group)), rows * c_in * c_out)
-        if found:
-            out = found[0]
-        assert out is not None
+        # the centre product (the outputs' first value) leads the first group's share-out
+        led = lead if g == 0 and centre is not None else None
+        centre_out, products, out_idx = shared_joined_products(
+            x, sides, group, c_out, c_in * c_out, product, led, _plain_arguments
+        )
+        if centre_out is not None:
+            out = centre_out
         out.index_add_(0, out_idx, products)
-    assert out is not None
     return out
