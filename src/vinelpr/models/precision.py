@@ -50,10 +50,11 @@ MIN_WEIGHTS = 1 << 18
 #: int8 products only for convolutions whose matrix per kernel offset (C_in x C_out) has at
 #: least this many weights. Measured per layer on the full-size MinkUNeXt-VINE (2-core AVX2
 #: EPYC, simulated fused scans, 1 torch thread + 2 product workers, ``bench_precision.py
-#: --precision int8 --per-layer``), int8 against float32: 1.92-2.42x for 256 <-> 1024
-#: channels, 1.47-1.60x for 192 <-> 768, 1.12-1.37x for 128 <-> 512, 1.12-1.57x for the
-#: 1x1 and k2 convolutions of 128 x 256 to 320 x 192, but 0.15-1.11x for 128 x 128 and
-#: narrower, where each product's fixed cost (about 13 us, 2.6 us with ``torch.mm``)
+#: --precision int8 --per-layer``), int8 against float32: 2.12-2.19x for 256 <-> 1024
+#: channels, 1.54-1.59x for 192 <-> 768, 1.17-1.38x for 128 <-> 512, 1.15-1.47x for the
+#: 1x1 and k2 convolutions of 128 x 256 to 320 x 192, but 0.16-1.15x for 128 x 128 and
+#: narrower (the k2 128 x 128 and 1x1 64 x 128 layers 0.92-1.15x from run to run, on the
+#: edge), where each product's fixed cost (about 13 us, 2.6 us with ``torch.mm``)
 #: outweighs its faster arithmetic (:mod:`vinelpr.sparse.int8`).
 INT8_MIN_MATRIX = 1 << 15
 

@@ -32,10 +32,11 @@ there and exact, and :func:`require_int8` raises a clear error where they are no
 
 Measured on a 2-core AMD EPYC with AVX2 (one torch thread and two product workers,
 full-size MinkUNeXt-VINE, simulated fused scans, ``benchmarks/bench_precision.py
---precision int8 --per-layer``): per layer 1.92-2.42x faster for the 256 <-> 1024-channel
-k3 convolutions, 1.47-1.60x for 192 <-> 768, 1.12-1.37x for 128 <-> 512 and 1.12-1.57x
-for the 1x1 and k2 convolutions of 128 x 256 to 320 x 192 channels, but 0.15-1.11x for
-those of 128 x 128 channels and fewer (0.99x at most for the k3 ones), where a product's
+--precision int8 --per-layer``): per layer 2.12-2.19x faster for the 256 <-> 1024-channel
+k3 convolutions, 1.54-1.59x for 192 <-> 768, 1.17-1.38x for 128 <-> 512 and 1.15-1.47x
+for the 1x1 and k2 convolutions of 128 x 256 to 320 x 192 channels, but 0.16-1.15x for
+those of 128 x 128 channels and fewer (0.98x at most for the k3 ones; the k2 128 x 128
+and 1x1 64 x 128 layers, 0.92-1.15x from run to run, are on the edge), where a product's
 fixed cost (about 13 us, against 2.6 us for ``torch.mm``) outweighs the faster
 arithmetic; hence the layers chosen by :data:`vinelpr.models.precision.INT8_MIN_MATRIX`.
 The same script times the whole model and measures what the quantization does to recall.
