@@ -25,6 +25,7 @@ set-ups.
     python benchmarks/bench_localize.py [--sizes 1e3,1e4,1e5] [--pairs 8] [--repeats 3]
                                         [--threads 2] [--preset tiny]
     python benchmarks/bench_localize.py --load 2 [--thread-counts 1,2] [--sizes 1e4]
+                                        [--load-rounds 4]
     python benchmarks/bench_localize.py --compare-products --pairs 64 --sizes 1e4
     python benchmarks/bench_localize.py --compare-weights --pairs 64 --sizes 1e4
     python benchmarks/bench_localize.py --compare-precision --precision int8 --pairs 64 \
@@ -33,11 +34,14 @@ set-ups.
 The pairs are simulated with ``vinelpr.sim`` (``--preset``, default ``tiny``).
 
 ``--load N`` measures steadiness instead: for each of ``--thread-counts``, p50 / p95 on
-the idle machine, then with N busy background processes that this script starts itself
+the idle machine and with N busy background processes that this script starts itself
 (each spins one core, bounded by ``--load-seconds``, and all are stopped at the end),
 printed side by side with the loaded / idle ratio of the p95 (goal: at most 2x with
-2 busy processes on 2 cores). The OpenMP wait policy is whatever ``OMP_WAIT_POLICY``
-says when the script starts (printed).
+2 busy processes on 2 cores). Idle and loaded passes alternate in ``--load-rounds``
+rounds (each: every setting, idle and loaded, ``--repeats`` passes over the pairs; the
+busy processes paused in between), so that a machine whose speed drifts within minutes
+weighs on both columns alike; the spread of the per-round ratios is printed too. The
+OpenMP wait policy is whatever ``OMP_WAIT_POLICY`` says when the script starts (printed).
 """
 
 from __future__ import annotations
@@ -45,10 +49,9 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
+import signal
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 os.environ.setdefault("OMP_NUM_THREADS", "2")
 
@@ -100,22 +103,77 @@ def _spin(deadline: float) -> None:
         count += 1
 
 
-@contextmanager
-def busy_processes(count: int, seconds: float) -> Iterator[None]:
-    """``count`` processes that each spin one core for at most ``seconds``; stopped on exit."""
-    context = multiprocessing.get_context("spawn")
-    deadline = time.time() + seconds
-    workers = [context.Process(target=_spin, args=(deadline,), daemon=True) for _ in range(count)]
-    for worker in workers:
-        worker.start()
-    time.sleep(0.5)  # let them reach the spin loop
-    try:
-        yield
-    finally:
-        for worker in workers:
+class BusyLoad:
+    """``count`` processes that each spin one core for at most ``seconds``, switched on
+    and off between blocks of measurements: paused (``SIGSTOP``, no CPU time) and resumed
+    (``SIGCONT``) where the platform has those signals, else started and stopped each
+    time. Use as a context manager: every process is stopped on exit."""
+
+    def __init__(self, count: int, seconds: float) -> None:
+        self.count = count
+        self.seconds = seconds
+        self.deadline = 0.0
+        self.workers: list = []
+        self.running = False
+        self.pausable = hasattr(signal, "SIGSTOP") and hasattr(signal, "SIGCONT")
+
+    def __enter__(self) -> BusyLoad:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self._stop()
+
+    def on(self) -> None:
+        """Spin every core of the load (started on first use)."""
+        if self.running:
+            return
+        if self.workers and self.pausable:
+            ended = [worker.exitcode for worker in self.workers if not worker.is_alive()]
+            if ended and time.time() >= self.deadline:
+                raise RuntimeError(
+                    f"the busy processes reached --load-seconds ({self.seconds:g} s) before "
+                    "the measurements ended; raise it"
+                )
+            if ended:
+                raise RuntimeError(f"a busy process ended early (exit code {ended[0]})")
+            for worker in self.workers:
+                os.kill(worker.pid, signal.SIGCONT)
+        else:
+            context = multiprocessing.get_context("spawn")
+            self.deadline = time.time() + self.seconds
+            self.workers = [
+                context.Process(target=_spin, args=(self.deadline,), daemon=True)
+                for _ in range(self.count)
+            ]
+            for worker in self.workers:
+                worker.start()
+            time.sleep(0.5)  # let them reach the spin loop
+        self.running = True
+        time.sleep(0.05)  # let the scheduler spread them
+
+    def off(self) -> None:
+        """No load: the processes paused (or stopped where they cannot be)."""
+        if not self.running:
+            return
+        if self.pausable:
+            for worker in self.workers:
+                if worker.is_alive():
+                    os.kill(worker.pid, signal.SIGSTOP)
+        else:
+            self._stop()
+        self.running = False
+        time.sleep(0.05)
+
+    def _stop(self) -> None:
+        started = [worker for worker in self.workers if worker.pid is not None]
+        for worker in started:
+            if self.pausable and worker.is_alive():
+                os.kill(worker.pid, signal.SIGCONT)  # a paused process ends when resumed
             worker.terminate()
-        for worker in workers:
+        for worker in started:
             worker.join(timeout=5)
+        self.workers = []
+        self.running = False
 
 
 def synthetic_database(num: int, dim: int, seed: int = 0, scan_context: bool = False):
@@ -211,7 +269,13 @@ def main() -> None:
     parser.add_argument(
         "--load", type=int, default=0, help="busy background processes (steadiness mode)"
     )
-    parser.add_argument("--load-seconds", type=float, default=300.0, help="their time limit")
+    parser.add_argument("--load-seconds", type=float, default=900.0, help="their time limit")
+    parser.add_argument(
+        "--load-rounds",
+        type=int,
+        default=4,
+        help="steadiness mode: rounds of idle and loaded passes, interleaved",
+    )
     parser.add_argument(
         "--thread-counts",
         default="1,2,1+2",
@@ -289,18 +353,23 @@ def main() -> None:
             index=IndexConfig(kind="exact", threads=threads),
         )
 
-    def measure(localizer: Localizer) -> dict:
+    def warm_up(localizer: Localizer) -> None:
         for livox, velodyne in warmup or pairs[:1]:
             localizer.localize(livox, velodyne)
-        latencies = [
+
+    def timed(localizer: Localizer, passes: int) -> list:
+        return [
             localizer.localize(livox, velodyne).latency
-            for _ in range(args.repeats)
+            for _ in range(passes)
             for livox, velodyne in pairs
         ]
-        return summarize_latency(latencies)
+
+    def measure(localizer: Localizer) -> dict:
+        warm_up(localizer)
+        return summarize_latency(timed(localizer, args.repeats))
 
     if args.load > 0:
-        steadiness(args, sizes[0], make_localizer, measure)
+        steadiness(args, sizes[0], make_localizer, warm_up, timed)
         return
     for what in ("products", "weights", "precision"):
         if getattr(args, f"compare_{what}"):
@@ -411,38 +480,81 @@ def compare(localizer, pairs: list, size: int, what: str, precision: str = "floa
     print(f"{ratio_name} forward, median over the pairs: {statistics.median(ratios):.3f}x")
 
 
-def steadiness(args: argparse.Namespace, size: int, make_localizer, measure) -> None:
-    """p50 / p95 idle and under ``args.load`` busy processes, per torch thread count."""
+def steadiness(args: argparse.Namespace, size: int, make_localizer, warm_up, timed) -> None:
+    """p50 / p95 idle and under ``args.load`` busy processes, per thread setting, in
+    ``args.load_rounds`` interleaved rounds: each round passes over the pairs idle and
+    loaded for every setting (the order of the two swapped every round and setting), so
+    that a machine whose speed drifts weighs on both sides alike."""
     import torch
 
     from vinelpr.sparse.workers import set_product_workers
 
     settings = [c.strip() for c in args.thread_counts.split(",") if c.strip()]
     policy = os.environ.get("OMP_WAIT_POLICY", "(unset: the OpenMP default)")
-    print(
-        f"map of {size} scans; {args.load} busy background process(es) on "
-        f"{os.cpu_count()} cores; OMP_WAIT_POLICY={policy}"
-    )
-    print(
-        f"{'threads':>7}  {'idle p50':>8}  {'idle p95':>8}  {'loaded p50':>10}  "
-        f"{'loaded p95':>10}  {'loaded/idle p95':>15}  {'<=2x':>4}"
-    )
-    for setting in settings:
+    rounds = max(1, args.load_rounds)
+
+    def configure(setting: str) -> int:
         threads, _, workers = setting.partition("+")
         torch.set_num_threads(int(threads))
         set_product_workers(int(workers or 1))
-        localizer = make_localizer(size, int(threads))
-        idle = measure(localizer)["total"]
-        with busy_processes(args.load, args.load_seconds):
-            loaded = measure(localizer)["total"]
+        return int(threads)
+
+    localizers = {setting: make_localizer(size, configure(setting)) for setting in settings}
+    samples = {setting: {"idle": [], "loaded": []} for setting in settings}
+    round_ratios: dict[str, list[float]] = {setting: [] for setting in settings}
+    with BusyLoad(args.load, args.load_seconds) as load:
+        for setting, localizer in localizers.items():
+            configure(setting)
+            warm_up(localizer)
+        for r in range(rounds):
+            for j, setting in enumerate(settings):
+                configure(setting)
+                block: dict[str, list[float]] = {}
+                states = ("idle", "loaded") if (r + j) % 2 == 0 else ("loaded", "idle")
+                for state in states:
+                    if state == "loaded":
+                        load.on()
+                    else:
+                        load.off()
+                    block[state] = [item.total for item in timed(localizers[setting], args.repeats)]
+                    samples[setting][state].extend(block[state])
+                load.off()
+                round_ratios[setting].append(
+                    float(np.percentile(block["loaded"], 95) / np.percentile(block["idle"], 95))
+                )
+    set_product_workers(1)
+    print(
+        f"map of {size} scans; {args.load} busy background process(es) on "
+        f"{os.cpu_count()} cores, "
+        + ("paused" if load.pausable else "stopped")
+        + f" between the loaded passes; OMP_WAIT_POLICY={policy}; {rounds} round(s), each "
+        f"{len(settings)} setting(s) x idle and loaded x {args.repeats} pass(es) over the "
+        "pairs (idle first in every other round)"
+    )
+    print(
+        f"{'threads':>7}  {'idle p50':>8}  {'idle p95':>8}  {'loaded p50':>10}  "
+        f"{'loaded p95':>10}  {'loaded/idle p95':>15}  {'rounds':>11}  {'<=2x':>4}"
+    )
+    for setting in settings:
+        idle = summarize_latency_totals(samples[setting]["idle"])
+        loaded = summarize_latency_totals(samples[setting]["loaded"])
         ratio = loaded["p95"] / idle["p95"]
+        spread = round_ratios[setting]
         print(
             f"{setting:>7}  {idle['median']:>8.1f}  {idle['p95']:>8.1f}  "
             f"{loaded['median']:>10.1f}  {loaded['p95']:>10.1f}  {ratio:>15.2f}  "
-            f"{'yes' if ratio <= 2 else 'no':>4}"
+            f"{min(spread):>5.2f}-{max(spread):<5.2f}  {'yes' if ratio <= 2 else 'no':>4}"
         )
-    set_product_workers(1)
-    print("milliseconds per scan pair, end to end; 1+2: one torch thread, two product workers")
+    print(
+        "milliseconds per scan pair, end to end, over every round's passes "
+        f"({len(samples[settings[0]]['idle'])} samples per column); rounds: the range of "
+        "the per-round loaded / idle p95; 1+2: one torch thread, two product workers"
+    )
+
+
+def summarize_latency_totals(totals: list[float]) -> dict[str, float]:
+    """Median and p95 of end-to-end times in ms."""
+    return {"median": float(np.median(totals)), "p95": float(np.percentile(totals, 95))}
 
 
 if __name__ == "__main__":
