@@ -50,6 +50,7 @@ import argparse
 import multiprocessing
 import os
 import signal
+import sys
 import tempfile
 import time
 
@@ -96,11 +97,28 @@ def dataset_pairs(
     return [(read_cloud(a), read_cloud(b)) for a, b in chosen], extrinsic
 
 
-def _spin(deadline: float) -> None:
-    """Keep one core busy until ``deadline`` (wall clock)."""
+def _spin(deadline: float, parent: int) -> None:
+    """Keep one core busy until ``deadline`` (wall clock) or until the process ``parent``
+    that started it is gone; on Linux the kernel also kills it when its parent dies (a
+    paused spinner runs no check of its own)."""
+    _die_with_parent()
     count = 0
-    while time.time() < deadline:
+    while time.time() < deadline and os.getppid() == parent:
         count += 1
+
+
+def _die_with_parent() -> None:
+    """Ask Linux to kill this process when its parent ends (``PR_SET_PDEATHSIG``); a no-op
+    elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 class BusyLoad:
@@ -142,7 +160,7 @@ class BusyLoad:
             context = multiprocessing.get_context("spawn")
             self.deadline = time.time() + self.seconds
             self.workers = [
-                context.Process(target=_spin, args=(self.deadline,), daemon=True)
+                context.Process(target=_spin, args=(self.deadline, os.getpid()), daemon=True)
                 for _ in range(self.count)
             ]
             for worker in self.workers:
