@@ -14,6 +14,7 @@ from vinelpr.sparse.int8 import int8_conv, int8_pointwise, require_int8
 from vinelpr.sparse.kernel_map import (
     KernelMap,
     ParentMap,
+    as_kernel_map,
     build_kernel_map,
     build_parent_map,
     kernel_offsets,
@@ -127,11 +128,6 @@ class _ConvBase(nn.Module):
         return s
 
 
-def _pairs_of(kmap: KernelMap | ParentMap) -> KernelMap:
-    """The map as per-offset pairs (a parent map's :meth:`~ParentMap.kernel_map`)."""
-    return kmap.kernel_map() if isinstance(kmap, ParentMap) else kmap
-
-
 def pack_conv_weights(module: nn.Module) -> int:
     """Pack now the weights that the per-offset products of ``module``'s sparse
     convolutions read in inference mode (:func:`~vinelpr.sparse.products.pack_weights`):
@@ -185,7 +181,7 @@ class Conv3d(_ConvBase):
             return x.replace(self._finish(feats.to(x.feats.dtype)))
         kmap = x.manager.kernel_map(x.stride, out_stride, self.kernel_size)
         if int8:
-            feats = int8_conv(x.feats, weight, _pairs_of(kmap), transposed=False)
+            feats = int8_conv(x.feats, weight, as_kernel_map(kmap), transposed=False)
         else:
             feats = convolve(x.feats, weight, kmap, self.algorithm, transposed=False)
         return SparseTensor.from_manager(self._finish(feats), x.manager, out_stride)
@@ -244,7 +240,7 @@ class ConvTranspose3d(_ConvBase):
             else:
                 kmap = self._foreign_map(target.coords, x.coords, out_stride)
         if self.runs_int8(x.feats):
-            feats = int8_conv(x.feats, self.weight, _pairs_of(kmap), transposed=True)
+            feats = int8_conv(x.feats, self.weight, as_kernel_map(kmap), transposed=True)
         else:
             feats = convolve(x.feats, self.product_weight(), kmap, self.algorithm, transposed=True)
         return SparseTensor.from_manager(self._finish(feats), manager, out_stride)

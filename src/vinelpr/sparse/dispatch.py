@@ -8,7 +8,7 @@ from torch import Tensor
 
 from vinelpr.sparse.errors import SparseTensorError
 from vinelpr.sparse.functional import COL2IM, conv_slots, sparse_conv
-from vinelpr.sparse.kernel_map import KernelMap, ParentMap
+from vinelpr.sparse.kernel_map import KernelMap, ParentMap, as_kernel_map
 
 ALGORITHMS = ("auto", "pairs", "im2col", "col2im", "slots")
 #: ``auto`` gathers (im2col) every offset on inputs with at most this many channels.
@@ -102,7 +102,7 @@ def convolve(
         if not isinstance(kmap, ParentMap):
             raise SparseTensorError("algorithm 'slots' needs kernel_size == stride (even)")
         return conv_slots(feats, weight, kmap, transposed)
-    pairs = kmap.kernel_map() if isinstance(kmap, ParentMap) else kmap
+    pairs = as_kernel_map(kmap)
     if algorithm in ("auto", COL2IM):
         c_in, c_out = weight.shape[1], weight.shape[2]
         forward, backward = choose_plans(pairs, c_in, c_out, transposed)

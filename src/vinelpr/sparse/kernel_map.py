@@ -575,6 +575,11 @@ class ParentMap:
         return self._kernel_map
 
 
+def as_kernel_map(kmap: KernelMap | ParentMap) -> KernelMap:
+    """The map as per-offset pairs: itself, or a parent map's :meth:`ParentMap.kernel_map`."""
+    return kmap.kernel_map() if isinstance(kmap, ParentMap) else kmap
+
+
 def _child_index(coords: Tensor, stride: int, factor: int) -> Tensor:
     """Kernel offset index (x slowest) of each fine voxel inside its parent cell."""
     _, u = _split(coords, stride)
