@@ -505,6 +505,7 @@ def steadiness(args: argparse.Namespace, size: int, make_localizer, warm_up, tim
     that a machine whose speed drifts weighs on both sides alike."""
     import torch
 
+    from vinelpr.localize import summarize_latency
     from vinelpr.sparse.workers import set_product_workers
 
     settings = [c.strip() for c in args.thread_counts.split(",") if c.strip()]
@@ -527,19 +528,18 @@ def steadiness(args: argparse.Namespace, size: int, make_localizer, warm_up, tim
         for r in range(rounds):
             for j, setting in enumerate(settings):
                 configure(setting)
-                block: dict[str, list[float]] = {}
+                p95: dict[str, float] = {}
                 states = ("idle", "loaded") if (r + j) % 2 == 0 else ("loaded", "idle")
                 for state in states:
                     if state == "loaded":
                         load.on()
                     else:
                         load.off()
-                    block[state] = [item.total for item in timed(localizers[setting], args.repeats)]
-                    samples[setting][state].extend(block[state])
+                    latencies = timed(localizers[setting], args.repeats)
+                    samples[setting][state].extend(latencies)
+                    p95[state] = summarize_latency(latencies)["total"]["p95"]
                 load.off()
-                round_ratios[setting].append(
-                    float(np.percentile(block["loaded"], 95) / np.percentile(block["idle"], 95))
-                )
+                round_ratios[setting].append(p95["loaded"] / p95["idle"])
     set_product_workers(1)
     print(
         f"map of {size} scans; {args.load} busy background process(es) on "
@@ -554,8 +554,8 @@ def steadiness(args: argparse.Namespace, size: int, make_localizer, warm_up, tim
         f"{'loaded p95':>10}  {'loaded/idle p95':>15}  {'rounds':>11}  {'<=2x':>4}"
     )
     for setting in settings:
-        idle = summarize_latency_totals(samples[setting]["idle"])
-        loaded = summarize_latency_totals(samples[setting]["loaded"])
+        idle = summarize_latency(samples[setting]["idle"])["total"]
+        loaded = summarize_latency(samples[setting]["loaded"])["total"]
         ratio = loaded["p95"] / idle["p95"]
         spread = round_ratios[setting]
         print(
@@ -568,11 +568,6 @@ def steadiness(args: argparse.Namespace, size: int, make_localizer, warm_up, tim
         f"({len(samples[settings[0]]['idle'])} samples per column); rounds: the range of "
         "the per-round loaded / idle p95; 1+2: one torch thread, two product workers"
     )
-
-
-def summarize_latency_totals(totals: list[float]) -> dict[str, float]:
-    """Median and p95 of end-to-end times in ms."""
-    return {"median": float(np.median(totals)), "p95": float(np.percentile(totals, 95))}
 
 
 if __name__ == "__main__":
